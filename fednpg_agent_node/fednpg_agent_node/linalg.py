@@ -1,0 +1,86 @@
+"""The Fisher (KL Hessian) operator, matrix-free.
+
+H_i is only ever applied to vectors: CG needs nothing else, and d x d matrices are out
+of reach for the paper's Humanoid policy (d = 727,074).
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from .policy import GaussianPolicy
+
+
+class FisherOperator:
+    """v -> (H + damping I) v, H the Hessian of the mean KL at theta over a batch of states.
+
+    For a Gaussian with state-independent log-std, H = E_s[J^T diag(1/sigma^2) J] on the
+    mean network plus 2 I on the log-std block (cross terms vanish at theta_old). J v is a
+    hand-written forward-mode pass and J^T u a backward pass through activations cached
+    once per batch: plain numpy matmuls, about 5x faster than torch double backprop at
+    Swimmer size. tests/test_fisher.py holds it to torch's Hessian of the KL.
+    """
+
+    def __init__(self, policy: GaussianPolicy, theta: np.ndarray, obs: np.ndarray, damping: float = 0.0):
+        self.policy, self.damping = policy, damping
+        self.theta, self.obs = theta, np.asarray(obs, dtype=np.float64)
+        self.slices, self.shapes = policy.spec.slices(), policy.spec.layer_shapes
+        self.act_dim = policy.spec.act_dim
+        self.weights = [theta[ws].reshape(o, i) for (ws, _), (o, i) in zip(self.slices, self.shapes)]
+        # forward pass, keeping each layer's input and the derivative of its activation
+        self.inputs, self.gates = [], []
+        x = self.obs
+        for k, ((_, bs), w) in enumerate(zip(self.slices, self.weights)):
+            self.inputs.append(x)
+            z = x @ w.T + theta[bs]
+            if k == len(self.weights) - 1:
+                x = np.tanh(z)
+                self.gates.append(1.0 - x * x)
+            else:
+                self.gates.append((z > 0).astype(np.float64))
+                x = z * self.gates[-1]
+        self.weight = np.exp(-2.0 * theta[-self.act_dim:]) / len(self.obs)
+        self.calls = 0
+
+    def jvp(self, v: np.ndarray) -> np.ndarray:
+        """J v: the change of the batch's action means along v, shape (B, act_dim)."""
+        dx = None
+        for (ws, bs), w, x, gate, (o, i) in zip(self.slices, self.weights, self.inputs, self.gates, self.shapes):
+            dz = x @ v[ws].reshape(o, i).T + v[bs]
+            if dx is not None:
+                dz += dx @ w.T
+            dx = dz * gate
+        return dx
+
+    def vjp(self, u: np.ndarray) -> np.ndarray:
+        """J^T u for u of shape (B, act_dim); the log-std entries are zero."""
+        out = np.zeros_like(self.theta)
+        gz = u * self.gates[-1]
+        for k in range(len(self.weights) - 1, -1, -1):
+            ws, bs = self.slices[k]
+            out[ws] = (gz.T @ self.inputs[k]).ravel()
+            out[bs] = gz.sum(axis=0)
+            if k:
+                gz = (gz @ self.weights[k]) * self.gates[k - 1]
+        return out
+
+    def __call__(self, v: np.ndarray) -> np.ndarray:
+        self.calls += 1
+        hv = self.vjp(self.jvp(v) * self.weight)
+        hv[-self.act_dim:] += 2.0 * v[-self.act_dim:]
+        if self.damping:
+            hv += self.damping * v
+        return hv
+
+    def dense(self) -> np.ndarray:
+        """The explicit d x d matrix (standard FedNPG baseline, small d only)."""
+        theta = torch.from_numpy(self.theta)
+        obs = torch.from_numpy(self.obs)
+        jac = torch.func.jacrev(lambda th: self.policy.mean(th, obs))(theta)  # (B, A, d)
+        scaled = (jac * torch.from_numpy(np.sqrt(self.weight))[None, :, None]).reshape(-1, theta.numel())
+        h = (scaled.t() @ scaled).numpy()
+        idx = np.arange(theta.numel() - self.act_dim, theta.numel())
+        h[idx, idx] += 2.0
+        if self.damping:
+            h[np.diag_indices_from(h)] += self.damping
+        return h

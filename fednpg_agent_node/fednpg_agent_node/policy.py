@@ -1,0 +1,99 @@
+"""Gaussian MLP policy whose parameters are one flat float64 vector theta.
+
+The layers are views into theta, so the gradient and Fisher-vector products come out
+flat (what goes on the wire) with no flatten/unflatten copies, and a numpy twin of the
+forward pass keeps per-step rollout overhead far below MuJoCo's cost.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+LOG_2PI = math.log(2.0 * math.pi)
+
+
+@dataclass(frozen=True)
+class PolicySpec:
+    """Shapes of the MLP: obs_dim -> hidden... -> act_dim (ReLU hidden, tanh mean) + log_std."""
+
+    obs_dim: int
+    act_dim: int
+    hidden: tuple[int, ...]
+
+    @property
+    def layer_shapes(self) -> list[tuple[int, int]]:
+        sizes = [self.obs_dim, *self.hidden, self.act_dim]
+        return [(sizes[i + 1], sizes[i]) for i in range(len(sizes) - 1)]
+
+    @property
+    def d(self) -> int:
+        return sum(o * i + o for o, i in self.layer_shapes) + self.act_dim
+
+    def slices(self) -> list[tuple[slice, slice]]:
+        """(weight, bias) slices of theta per layer; log_std is the last act_dim entries."""
+        out, pos = [], 0
+        for o, i in self.layer_shapes:
+            w = slice(pos, pos + o * i)
+            pos += o * i
+            b = slice(pos, pos + o)
+            pos += o
+            out.append((w, b))
+        return out
+
+    def init_theta(self, seed: int) -> np.ndarray:
+        """Orthogonal init (gain sqrt 2 hidden, 0.01 output), zero biases, log_std = 0."""
+        gen = torch.Generator().manual_seed(seed)
+        theta = np.zeros(self.d)
+        shapes = self.layer_shapes
+        for k, ((o, i), (ws, _)) in enumerate(zip(shapes, self.slices())):
+            w = torch.empty(o, i, dtype=torch.float64)
+            torch.nn.init.orthogonal_(w, gain=0.01 if k == len(shapes) - 1 else math.sqrt(2), generator=gen)
+            theta[ws] = w.numpy().ravel()
+        return theta
+
+
+class GaussianPolicy:
+    """Forward passes of pi_theta in torch (batched, differentiable) and numpy (one step)."""
+
+    def __init__(self, spec: PolicySpec):
+        self.spec = spec
+        self._slices = spec.slices()
+        self._shapes = spec.layer_shapes
+
+    # ---- torch, differentiable w.r.t. the flat theta -------------------------------
+    def mean(self, theta: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
+        x = obs
+        last = len(self._slices) - 1
+        for k, ((ws, bs), (o, i)) in enumerate(zip(self._slices, self._shapes)):
+            x = torch.addmm(theta[bs], x, theta[ws].view(o, i).t())
+            x = torch.tanh(x) if k == last else torch.relu(x)
+        return x
+
+    def log_std(self, theta: torch.Tensor) -> torch.Tensor:
+        return theta[-self.spec.act_dim:]
+
+    def log_prob(self, theta: torch.Tensor, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+        mu, log_std = self.mean(theta, obs), self.log_std(theta)
+        z = (act - mu) * torch.exp(-log_std)
+        return -0.5 * (z * z).sum(-1) - log_std.sum() - 0.5 * self.spec.act_dim * LOG_2PI
+
+    def kl(self, theta_old: torch.Tensor, theta: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
+        """Mean over states of KL(pi_old(.|s) || pi_theta(.|s))."""
+        with torch.no_grad():
+            mu0, ls0 = self.mean(theta_old, obs), self.log_std(theta_old)
+        mu, ls = self.mean(theta, obs), self.log_std(theta)
+        var0, var = torch.exp(2 * ls0), torch.exp(2 * ls)
+        per_dim = ls - ls0 + (var0 + (mu0 - mu) ** 2) / (2 * var) - 0.5
+        return per_dim.sum(-1).mean()
+
+    # ---- numpy, one observation, for rollouts --------------------------------------
+    def numpy_mean(self, theta: np.ndarray, obs: np.ndarray) -> np.ndarray:
+        x = obs
+        last = len(self._slices) - 1
+        for k, ((ws, bs), (o, i)) in enumerate(zip(self._slices, self._shapes)):
+            x = theta[ws].reshape(o, i) @ x + theta[bs]
+            x = np.tanh(x) if k == last else np.maximum(x, 0.0)
+        return x

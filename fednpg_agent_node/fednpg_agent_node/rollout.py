@@ -1,0 +1,98 @@
+"""Sampling T steps with pi_theta on a local MuJoCo env, and GAE.
+
+The env is gymnasium's unwrapped MuJoCo env with our own time limit: the standard
+wrappers (order enforcing, passive checker, TimeLimit) cost about a third of the step
+time here, and the episode boundary is the same as TimeLimit's (spec.max_episode_steps).
+The env persists across rounds, as in SB3: an episode may span two batches.
+"""
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+
+import gymnasium as gym
+import numpy as np
+
+from .policy import GaussianPolicy
+
+
+def make_env(env_id: str, seed: int) -> tuple[gym.Env, int]:
+    """Return (unwrapped env reset with ``seed``, max episode steps)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # gymnasium flags the paper's v4 envs as deprecated
+        env = gym.make(env_id)
+    max_steps = env.spec.max_episode_steps or 1000
+    raw = env.unwrapped
+    raw.reset(seed=seed)
+    raw.action_space.seed(seed)
+    return raw, int(max_steps)
+
+
+@dataclass
+class Batch:
+    obs: np.ndarray          # (T, obs_dim)
+    act: np.ndarray          # (T, act_dim), unclipped samples (what the log-prob is of)
+    rew: np.ndarray          # (T,)
+    terminal: np.ndarray     # (T,) true termination: no bootstrap
+    boundary: np.ndarray     # (T,) the episode ended here (terminated or truncated)
+    final_obs: np.ndarray    # (T, obs_dim) obs after the step when boundary, else unused
+    last_obs: np.ndarray     # obs after the last step (bootstrap of the unfinished tail)
+    episode_returns: list[float]
+
+
+class Sampler:
+    """One agent's env, episode bookkeeping and action noise (seeded, so reproducible)."""
+
+    def __init__(self, env_id: str, policy: GaussianPolicy, seed: int):
+        self.env, self.max_steps = make_env(env_id, seed)
+        self.policy = policy
+        self.rng = np.random.default_rng(seed)
+        self.low, self.high = self.env.action_space.low, self.env.action_space.high
+        self.obs, _ = self.env.reset()
+        self.ep_len, self.ep_ret = 0, 0.0
+
+    def sample(self, theta: np.ndarray, steps: int) -> Batch:
+        spec = self.policy.spec
+        obs_buf = np.empty((steps, spec.obs_dim))
+        act_buf = np.empty((steps, spec.act_dim))
+        rew = np.empty(steps)
+        terminal = np.zeros(steps, dtype=bool)
+        boundary = np.zeros(steps, dtype=bool)
+        final_obs = np.zeros((steps, spec.obs_dim))
+        std = np.exp(theta[-spec.act_dim:])
+        noise = self.rng.standard_normal((steps, spec.act_dim)) * std
+        returns: list[float] = []
+        mean_fn, env, obs = self.policy.numpy_mean, self.env, self.obs
+        for t in range(steps):
+            obs_buf[t] = obs
+            a = mean_fn(theta, obs) + noise[t]
+            act_buf[t] = a
+            obs, r, term, _, _ = env.step(np.clip(a, self.low, self.high))
+            rew[t] = r
+            self.ep_len += 1
+            self.ep_ret += r
+            if term or self.ep_len >= self.max_steps:
+                terminal[t], boundary[t] = term, True
+                final_obs[t] = obs
+                returns.append(self.ep_ret)
+                obs, _ = env.reset()
+                self.ep_len, self.ep_ret = 0, 0.0
+        self.obs = obs
+        return Batch(obs_buf, act_buf, rew, terminal, boundary, final_obs, obs.copy(), returns)
+
+
+def gae(rew: np.ndarray, values: np.ndarray, next_values: np.ndarray, terminal: np.ndarray,
+        boundary: np.ndarray, gamma: float, lam: float) -> np.ndarray:
+    """Generalised advantage estimates.
+
+    ``next_values[t]`` is V of the state after step t (the final obs at a truncation,
+    ignored at a termination); the lambda-recursion is cut at every episode boundary.
+    """
+    adv = np.zeros_like(rew)
+    running = 0.0
+    for t in range(len(rew) - 1, -1, -1):
+        nv = 0.0 if terminal[t] else next_values[t]
+        delta = rew[t] + gamma * nv - values[t]
+        running = delta + gamma * lam * (0.0 if boundary[t] else running)
+        adv[t] = running
+    return adv

@@ -1,0 +1,1 @@
+"""Server core of fednpg-ros: vectors in, vectors out (no torch, no ROS at import)."""

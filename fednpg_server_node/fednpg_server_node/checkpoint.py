@@ -1,0 +1,49 @@
+"""Server checkpoints: one .npz per round, written atomically so a crash never loses the last one."""
+from __future__ import annotations
+
+import json
+import os
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+from .server import ServerState
+
+
+def save(path: str | Path, state: ServerState, meta: dict | None = None) -> Path:
+    """Write ``state`` (and free-form ``meta``) to ``path`` via a temp file and rename."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    info = {"round": state.round, "rng_state": state.rng_state, "rejected": dict(state.rejected),
+            "meta": meta or {}}
+    with open(tmp, "wb") as f:
+        np.savez(f, theta=state.theta, y=state.y, info=np.frombuffer(json.dumps(info).encode(), dtype=np.uint8))
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    return path
+
+
+def load(path: str | Path) -> tuple[ServerState, dict]:
+    """Read a checkpoint back: (state, meta). Raises ValueError with a one-line reason."""
+    try:
+        with np.load(path) as z:
+            theta, y = z["theta"].astype(np.float64), z["y"].astype(np.float64)
+            info = json.loads(z["info"].tobytes().decode())
+    except (OSError, KeyError, ValueError) as err:
+        raise ValueError(f"cannot read checkpoint {path}: {err}") from None
+    if theta.shape != y.shape or theta.ndim != 1 or not np.isfinite(theta).all():
+        raise ValueError(f"checkpoint {path} is corrupt: theta {theta.shape}, y {y.shape}")
+    return ServerState(theta, y, int(info["round"]), info["rng_state"], Counter(info["rejected"])), info["meta"]
+
+
+def latest(directory: str | Path) -> Path | None:
+    """The newest ``round_*.npz`` in a checkpoint directory, if any."""
+    found = sorted(Path(directory).glob("round_*.npz"))
+    return found[-1] if found else None
+
+
+def path_for(directory: str | Path, rnd: int) -> Path:
+    return Path(directory) / f"round_{rnd:06d}.npz"

@@ -1,0 +1,1 @@
+"""Wire format of fednpg-ros. ``envelope`` is pure numpy; the ROS parts import rclpy."""

@@ -1,0 +1,134 @@
+"""The fednpg/1 message envelope: metadata label plus a row-major float64 payload.
+
+Pure numpy, no ROS import, so the simulator, the server core and the ROS codec all
+speak (and validate) exactly the same protocol. The label travels in
+``layout.dim[0].label`` of a Float64MultiArray, e.g.
+
+    fednpg/1 kind=update algo=admm round=17 agent=3 d=4868
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+VERSION = "fednpg/1"
+REQUIRED_KEYS = ("kind", "algo", "round", "d")
+# Number of payload rows each kind must carry; None means "decided by the algorithm"
+# (hessian: 1 + d rows, checked against d below).
+KIND_ROWS: dict[str, int | None] = {
+    "global": 2,   # server -> agents: theta, y (y is zeros for algorithms without one)
+    "update": 2,   # ADMM agent -> server: y_i, g_i
+    "hessian": None,  # FedNPG agent -> server: g_i, then the d rows of H_i
+    "grad": 1,     # FedNPG-CG agent -> server: g_i
+    "cgvec": 1,    # FedNPG-CG server -> agents: the CG search vector v
+    "fvp": 1,      # FedNPG-CG agent -> server: H_i v
+    "delta": 1,    # FedPPO agent -> server: theta_i - theta
+}
+AGENT_KINDS = frozenset({"update", "hessian", "grad", "fvp", "delta"})
+
+
+class EnvelopeError(ValueError):
+    """A message that must not be used; ``str(err)`` is a one-line reason."""
+
+
+@dataclass(frozen=True)
+class Envelope:
+    """One protocol message. ``rows`` is a (rows, d) float64 array."""
+
+    kind: str
+    algo: str
+    round: int
+    d: int
+    rows: np.ndarray
+    agent: int | None = None
+    extra: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def payload_bytes(self) -> int:
+        return int(self.rows.size) * 8
+
+    def label(self) -> str:
+        parts = [VERSION, f"kind={self.kind}", f"algo={self.algo}", f"round={self.round}"]
+        if self.agent is not None:
+            parts.append(f"agent={self.agent}")
+        parts.append(f"d={self.d}")
+        parts += [f"{k}={v}" for k, v in sorted(self.extra.items())]
+        return " ".join(parts)
+
+
+def expected_rows(kind: str, d: int) -> int:
+    if kind not in KIND_ROWS:
+        raise EnvelopeError(f"unknown kind {kind!r}")
+    n = KIND_ROWS[kind]
+    return 1 + d if n is None else n
+
+
+def parse_label(label: str) -> dict[str, str]:
+    """Split a ``fednpg/1 k=v ...`` label into a dict, or raise EnvelopeError."""
+    words = label.split()
+    if not words or words[0] != VERSION:
+        got = words[0] if words else "<empty>"
+        raise EnvelopeError(f"wrong protocol version {got!r}, expected {VERSION!r}")
+    meta: dict[str, str] = {}
+    for w in words[1:]:
+        key, sep, value = w.partition("=")
+        if not sep or not key or not value:
+            raise EnvelopeError(f"malformed label field {w!r}")
+        if key in meta:
+            raise EnvelopeError(f"label key {key!r} given twice")
+        meta[key] = value
+    missing = [k for k in REQUIRED_KEYS if k not in meta]
+    if missing:
+        raise EnvelopeError(f"label lacks required key(s) {', '.join(missing)}")
+    return meta
+
+
+def _as_int(meta: dict[str, str], key: str) -> int:
+    try:
+        value = int(meta[key])
+    except ValueError:
+        raise EnvelopeError(f"label key {key}={meta[key]!r} is not an integer") from None
+    if value < 0:
+        raise EnvelopeError(f"label key {key}={value} is negative")
+    return value
+
+
+def build(label: str, data: np.ndarray, shape: tuple[int, ...] | None = None) -> Envelope:
+    """Validate a label and a flat payload and return the Envelope.
+
+    ``shape`` is what the sender's dims claimed (rows, d); it must agree with the label.
+    """
+    meta = parse_label(label)
+    kind = meta.pop("kind")
+    algo = meta.pop("algo")
+    rnd = _as_int(meta, "round")
+    d = _as_int(meta, "d")
+    agent = _as_int(meta, "agent") if "agent" in meta else None
+    for key in ("round", "d", "agent"):
+        meta.pop(key, None)
+    if kind in AGENT_KINDS and agent is None:
+        raise EnvelopeError(f"kind={kind} message lacks the agent key")
+    if d == 0:
+        raise EnvelopeError("d=0: empty parameter vector")
+    n_rows = expected_rows(kind, d)
+    if shape is not None and tuple(shape) != (n_rows, d):
+        raise EnvelopeError(f"dims say {tuple(shape)}, kind={kind} with d={d} needs ({n_rows}, {d})")
+    flat = np.asarray(data, dtype=np.float64).reshape(-1)
+    if flat.size != n_rows * d:
+        raise EnvelopeError(f"payload has {flat.size} values, kind={kind} with d={d} needs {n_rows * d}")
+    if not np.isfinite(flat).all():
+        bad = int(np.count_nonzero(~np.isfinite(flat)))
+        raise EnvelopeError(f"payload has {bad} non-finite value(s)")
+    return Envelope(kind, algo, rnd, d, flat.reshape(n_rows, d), agent, meta)
+
+
+def make(kind: str, algo: str, rnd: int, rows: np.ndarray | list[np.ndarray],
+         agent: int | None = None, **extra: str) -> Envelope:
+    """Build an outgoing Envelope from vectors (checked the same way as incoming ones)."""
+    arr = np.ascontiguousarray(np.vstack(rows) if isinstance(rows, list) else rows, dtype=np.float64)
+    if arr.ndim == 1:
+        arr = arr[None, :]
+    d = arr.shape[1]
+    env = Envelope(kind, algo, int(rnd), int(d), arr, agent, {k: str(v) for k, v in extra.items()})
+    return build(env.label(), arr, arr.shape)
