@@ -6,7 +6,6 @@ of reach for the paper's Humanoid policy (d = 727,074).
 from __future__ import annotations
 
 import numpy as np
-import torch
 
 from .policy import GaussianPolicy
 
@@ -72,14 +71,26 @@ class FisherOperator:
             hv += self.damping * v
         return hv
 
+    def jacobian(self, out_dim: int) -> np.ndarray:
+        """Per-state gradients of action-mean ``out_dim``: the (B, d) block of J."""
+        jac = np.zeros((len(self.obs), self.theta.size))
+        gz = np.zeros((len(self.obs), self.act_dim))
+        gz[:, out_dim] = self.gates[-1][:, out_dim]
+        for k in range(len(self.weights) - 1, -1, -1):
+            ws, bs = self.slices[k]
+            jac[:, ws] = (gz[:, :, None] * self.inputs[k][:, None, :]).reshape(len(gz), -1)
+            jac[:, bs] = gz
+            if k:
+                gz = (gz @ self.weights[k]) * self.gates[k - 1]
+        return jac
+
     def dense(self) -> np.ndarray:
         """The explicit d x d matrix (standard FedNPG baseline, small d only)."""
-        theta = torch.from_numpy(self.theta)
-        obs = torch.from_numpy(self.obs)
-        jac = torch.func.jacrev(lambda th: self.policy.mean(th, obs))(theta)  # (B, A, d)
-        scaled = (jac * torch.from_numpy(np.sqrt(self.weight))[None, :, None]).reshape(-1, theta.numel())
-        h = (scaled.t() @ scaled).numpy()
-        idx = np.arange(theta.numel() - self.act_dim, theta.numel())
+        h = np.zeros((self.theta.size, self.theta.size))
+        for a in range(self.act_dim):
+            jac = self.jacobian(a)
+            h += self.weight[a] * (jac.T @ jac)
+        idx = np.arange(self.theta.size - self.act_dim, self.theta.size)
         h[idx, idx] += 2.0
         if self.damping:
             h[np.diag_indices_from(h)] += self.damping

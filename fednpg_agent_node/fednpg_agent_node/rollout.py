@@ -13,6 +13,8 @@ from dataclasses import dataclass
 import gymnasium as gym
 import numpy as np
 
+from msgs_adapter.checks import ConfigError
+
 from .policy import GaussianPolicy
 
 
@@ -20,7 +22,12 @@ def make_env(env_id: str, seed: int) -> tuple[gym.Env, int]:
     """Return (unwrapped env reset with ``seed``, max episode steps)."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # gymnasium flags the paper's v4 envs as deprecated
-        env = gym.make(env_id)
+        try:
+            env = gym.make(env_id)
+        except (gym.error.Error, ImportError, ModuleNotFoundError) as err:
+            raise ConfigError(f"env {env_id!r} cannot be made: {str(err).splitlines()[0]}") from None
+    if not isinstance(env.action_space, gym.spaces.Box) or len(env.observation_space.shape or ()) != 1:
+        raise ConfigError(f"env {env_id!r} needs a flat Box observation and a Box action space")
     max_steps = env.spec.max_episode_steps or 1000
     raw = env.unwrapped
     raw.reset(seed=seed)

@@ -38,14 +38,12 @@ def admm_direction(ys: list[np.ndarray]) -> np.ndarray:
 
 
 def dense_direction(gs: list[np.ndarray], hs: list[np.ndarray]) -> np.ndarray:
-    """Standard FedNPG: (sum H_i)^-1 sum g_i, by a Cholesky solve of the averaged H."""
-    h = np.mean(hs, axis=0)
+    """Standard FedNPG: (sum H_i)^-1 sum g_i, by a direct solve of the averaged H."""
     g = np.mean(gs, axis=0)
     try:
-        c = np.linalg.cholesky(h)
+        return np.linalg.solve(np.mean(hs, axis=0), g)
     except np.linalg.LinAlgError:
-        return np.full_like(g, np.nan)  # not SPD: the step is skipped by trust_region_step
-    return np.linalg.solve(c.T, np.linalg.solve(c, g))
+        return np.full_like(g, np.nan)  # singular: trust_region_step skips the step
 
 
 def fedavg_delta(theta: np.ndarray, deltas: list[np.ndarray]) -> Step:

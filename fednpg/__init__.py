@@ -1,0 +1,1 @@
+"""fednpg: the command line, the in-process simulator, run directories and plots."""

@@ -1,0 +1,104 @@
+"""The ``fednpg`` command: simulate, plot (run, audit and replay come with the ROS layer)."""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from msgs_adapter.checks import ConfigError
+from msgs_adapter.envelope import EnvelopeError
+
+from .config import RunConfig, from_dict, load_yaml
+
+
+def _hidden(text: str) -> list[int]:
+    try:
+        return [int(x) for x in text.replace("x", ",").split(",") if x]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"hidden sizes look like 64,64 or 64x64, got {text!r}") from None
+
+
+def _key_value(text: str) -> tuple[str, Any]:
+    key, sep, value = text.partition("=")
+    if not sep:
+        raise argparse.ArgumentTypeError(f"--set takes key=value, got {text!r}")
+    return key, yaml.safe_load(value)
+
+
+def add_run_options(p: argparse.ArgumentParser) -> None:
+    """Options shared by ``simulate`` and ``run``: the federation and its hyperparameters."""
+    p.add_argument("--config", help="YAML file of settings (flags override it)")
+    p.add_argument("--env", help="gymnasium MuJoCo id (default Swimmer-v4)")
+    p.add_argument("--agents", type=int, help="number of agents N")
+    p.add_argument("--algo", help="admm | fednpg | fednpg-cg | fedppo")
+    p.add_argument("--iterations", type=int, help="policy iterations (rounds)")
+    p.add_argument("--seed", type=int)
+    p.add_argument("--fraction", type=float, help="share of agents selected per round")
+    p.add_argument("--rho", type=float, help="ADMM penalty")
+    p.add_argument("--delta", type=float, help="trust-region radius")
+    p.add_argument("--eta", type=float, help="step size in (0, 1]")
+    p.add_argument("--steps", type=int, help="T: env steps per agent per round")
+    p.add_argument("--hidden", type=_hidden, help="policy hidden sizes, e.g. 64,64")
+    p.add_argument("--set", type=_key_value, action="append", default=[], metavar="KEY=VALUE",
+                   help="any other setting (see config.yaml of a run), repeatable")
+    p.add_argument("--out", required=True, help="run directory to create")
+    p.add_argument("--quiet", action="store_true", help="no per-round progress lines")
+
+
+def resolve(args: argparse.Namespace) -> RunConfig:
+    values: dict[str, Any] = load_yaml(args.config) if args.config else {}
+    values.update(dict(args.set))
+    for key in ("env", "agents", "algo", "iterations", "seed", "fraction", "rho", "delta", "eta",
+                "steps", "hidden"):
+        if getattr(args, key) is not None:
+            values[key] = getattr(args, key)
+    values.setdefault("name", Path(args.out).name)
+    return from_dict(values)
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from .simulate import simulate
+    cfg = resolve(args)
+    results = simulate(cfg, args.out, progress=not args.quiet)
+    last = results[-1]
+    print(f"done: {len(results)} rounds, last mean return {last.mean_return:.2f}, run directory {args.out}")
+    return 0
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    from .plot import plot_runs
+    for path in plot_runs([Path(r) for r in args.runs], Path(args.out) if args.out else None):
+        print(f"wrote {path}")
+    return 0
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="fednpg", description="Federated NPG (FedNPG-ADMM) for robot fleets")
+    sub = p.add_subparsers(dest="command", required=True)
+    s = sub.add_parser("simulate", help="run a federation in one process (no ROS)")
+    add_run_options(s)
+    s.set_defaults(func=cmd_simulate)
+    pl = sub.add_parser("plot", help="PNG reward and communication curves of runs")
+    pl.add_argument("runs", nargs="+", help="run directories (runs sharing a config are one curve)")
+    pl.add_argument("--out", help="directory for the PNGs (default: first run's plots/)")
+    pl.set_defaults(func=cmd_plot)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (ConfigError, EnvelopeError) as err:
+        print(f"fednpg: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("fednpg: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

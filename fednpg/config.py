@@ -1,0 +1,97 @@
+"""A run's full configuration: task, federation size, agent and server settings.
+
+Resolution order: the paper's defaults for the task, then a YAML file, then explicit
+flags. Every key is checked; a bad one is a one-line ConfigError naming it.
+"""
+from __future__ import annotations
+
+import dataclasses
+import platform
+from dataclasses import dataclass, field
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from fednpg_agent_node.config import AgentConfig, task_defaults
+from fednpg_server_node.config import ServerConfig
+from msgs_adapter.checks import ConfigError, positive
+
+AGENT_KEYS = {f.name for f in dataclasses.fields(AgentConfig)} - {"env_id", "algo"}
+SERVER_KEYS = {f.name for f in dataclasses.fields(ServerConfig)} - {"algo", "seed"}
+RUN_KEYS = {"env", "agents", "iterations", "seed", "algo", "keep_checkpoints", "name"}
+# cg_iters/cg_tol exist on both sides: one setting drives the local and the distributed CG.
+ALL_KEYS = AGENT_KEYS | SERVER_KEYS | RUN_KEYS
+
+
+@dataclass
+class RunConfig:
+    env: str = "Swimmer-v4"
+    agents: int = 4
+    iterations: int = 10
+    seed: int = 0
+    algo: str = "admm"
+    keep_checkpoints: int = 5          # newest per-round server checkpoints kept; 0 keeps all
+    name: str = ""
+    agent: AgentConfig = field(default_factory=AgentConfig)
+    server: ServerConfig = field(default_factory=ServerConfig)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Flat, YAML-friendly: the same keys ``from_dict`` reads."""
+        out: dict[str, Any] = {k: getattr(self, k) for k in sorted(RUN_KEYS)}
+        out.update({k: getattr(self.agent, k) for k in sorted(AGENT_KEYS)})
+        out.update({k: getattr(self.server, k) for k in sorted(SERVER_KEYS)})
+        out["hidden"] = list(self.agent.hidden)
+        return out
+
+    def comparable(self) -> dict[str, Any]:
+        """Settings that define an experiment: everything but the seed and the name."""
+        d = self.to_dict()
+        d.pop("seed"), d.pop("name")
+        return d
+
+
+def from_dict(values: dict[str, Any]) -> RunConfig:
+    """Build and validate a RunConfig from flat keys (task defaults fill the rest)."""
+    unknown = sorted(set(values) - ALL_KEYS)
+    if unknown:
+        raise ConfigError(f"unknown setting(s): {', '.join(unknown)} (known: {', '.join(sorted(ALL_KEYS))})")
+    env = values.get("env", RunConfig.env)
+    if not isinstance(env, str) or not env:
+        raise ConfigError(f"env must be a gymnasium id like Swimmer-v4, got {env!r}")
+    merged = {k: v for k, v in task_defaults(env).items() if k in ALL_KEYS}
+    merged.update({k: v for k, v in values.items() if v is not None})
+    run = {k: merged[k] for k in RUN_KEYS if k in merged}
+    for key in ("agents", "iterations"):
+        if key in run:
+            positive(key, run[key], integer=True)
+    keep = run.get("keep_checkpoints", 5)
+    if isinstance(keep, bool) or not isinstance(keep, int) or keep < 0:
+        raise ConfigError(f"keep_checkpoints must be a non-negative integer, got {keep!r}")
+    algo = merged.get("algo", RunConfig.algo)
+    agent = AgentConfig(env_id=env, algo=algo, **{k: merged[k] for k in AGENT_KEYS if k in merged})
+    server = ServerConfig(algo=algo, seed=merged.get("seed", 0),
+                          **{k: merged[k] for k in SERVER_KEYS if k in merged})
+    return RunConfig(**run, agent=agent, server=server)
+
+
+def load_yaml(path: str | Path) -> dict[str, Any]:
+    try:
+        data = yaml.safe_load(Path(path).read_text()) or {}
+    except (OSError, yaml.YAMLError) as err:
+        raise ConfigError(f"cannot read config {path}: {str(err).splitlines()[0]}") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"config {path} must be a mapping of setting: value")
+    return data
+
+
+def versions() -> dict[str, str]:
+    """Package versions recorded with every run."""
+    out = {"python": platform.python_version()}
+    for pkg in ("torch", "gymnasium", "mujoco", "numpy", "mcap", "ros-jazzy-rclpy", "fednpg-ros"):
+        try:
+            out[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            pass
+    return out

@@ -1,0 +1,90 @@
+"""Paper-style PNGs: reward curves (mean and 95% band over seeds) and per-agent uplink."""
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from .runs import read_config  # noqa: E402
+
+
+def read_metrics(run: Path) -> dict[str, np.ndarray]:
+    """metrics.csv as float columns (empty cells are NaN)."""
+    with open(run / "metrics.csv") as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        raise ValueError(f"{run}/metrics.csv has no rounds yet")
+    cols = {}
+    for key in rows[0]:
+        try:
+            cols[key] = np.array([float(r[key]) if r[key] != "" else np.nan for r in rows])
+        except ValueError:
+            continue  # text columns (skipped)
+    return cols
+
+
+def group_runs(runs: list[Path]) -> dict[str, list[Path]]:
+    """Runs with identical settings but the seed are one curve, labelled by what differs."""
+    configs = {r: read_config(r).comparable() for r in runs}
+    keys = sorted({k for c in configs.values() for k in c})
+    differing = [k for k in keys if len({json.dumps(c.get(k)) for c in configs.values()}) > 1]
+    groups: dict[str, list[Path]] = {}
+    for run, c in configs.items():
+        label = " ".join(f"{k}={c[k]}" for k in differing) or f"{c['algo']} N={c['agents']}"
+        groups.setdefault(label, []).append(run)
+    return groups
+
+
+def band(curves: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Mean and 95% normal-approximation interval over seeds, on the shortest common length."""
+    n = min(len(c) for c in curves)
+    stack = np.vstack([c[:n] for c in curves])
+    mean = np.nanmean(stack, axis=0)
+    if len(curves) < 2:
+        return mean, mean, mean
+    half = 1.96 * np.nanstd(stack, axis=0, ddof=1) / np.sqrt(len(curves))
+    return mean, mean - half, mean + half
+
+
+def _filled(ret: np.ndarray) -> np.ndarray:
+    """Carry the last return over rounds in which no episode finished."""
+    out = ret.copy()
+    for i in range(1, len(out)):
+        if np.isnan(out[i]):
+            out[i] = out[i - 1]
+    return out
+
+
+def plot_runs(runs: list[Path], out: Path | None = None) -> list[Path]:
+    out = out or runs[0] / "plots"
+    out.mkdir(parents=True, exist_ok=True)
+    groups = group_runs(runs)
+    fig_r, ax_r = plt.subplots(figsize=(6.4, 4.2))
+    fig_c, ax_c = plt.subplots(figsize=(6.4, 4.2))
+    for label, members in groups.items():
+        metrics = [read_metrics(r) for r in members]
+        rounds = metrics[0]["round"]
+        mean, lo, hi = band([_filled(m["mean_return"]) for m in metrics])
+        x = rounds[:len(mean)]
+        line, = ax_r.plot(x, mean, label=f"{label} ({len(members)} seed{'s' * (len(members) > 1)})")
+        ax_r.fill_between(x, lo, hi, color=line.get_color(), alpha=0.2)
+        up, _, _ = band([np.cumsum(m["uplink_bytes_per_agent"]) for m in metrics])
+        ax_c.plot(rounds[:len(up)], up, label=label)
+    ax_r.set(xlabel="iteration", ylabel="mean episode return", title="Rewards")
+    ax_c.set(xlabel="iteration", ylabel="cumulative uplink bytes per agent", yscale="log",
+             title="Communication overhead")
+    paths = []
+    for fig, ax, name in ((fig_r, ax_r, "rewards.png"), (fig_c, ax_c, "communication.png")):
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        fig.savefig(out / name, dpi=120)
+        plt.close(fig)
+        paths.append(out / name)
+    return paths

@@ -1,0 +1,55 @@
+"""In-process federation: N FedAgent objects and one FedServer, exchanging Envelopes.
+
+The ROS deployment drives the very same objects over DDS; tests/test_ros_matches_sim.py
+holds the two to the same theta sequence.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+from fednpg_agent_node.agent import FedAgent, set_torch_threads
+from fednpg_server_node.server import FedServer, RoundResult
+
+from .config import RunConfig
+from .runs import Progress, RunRecorder
+
+
+def build(cfg: RunConfig) -> tuple[list[FedAgent], FedServer]:
+    """The agents and a fresh server; theta^0 is the policy's seeded init."""
+    agents = [FedAgent(i, cfg.agent, cfg.seed) for i in range(cfg.agents)]
+    theta0 = agents[0].spec.init_theta(cfg.seed)
+    return agents, FedServer.fresh(cfg.server, [a.id for a in agents], theta0)
+
+
+def run_round(agents: list[FedAgent], server: FedServer) -> RoundResult:
+    """One round, every phase: broadcast, local steps, aggregation."""
+    msg = server.open_round()
+    while True:
+        for agent in agents:
+            reply = agent.handle(msg)
+            if reply is not None:
+                reason = server.offer(reply)
+                if reason is not None:
+                    raise RuntimeError(f"in-process update rejected: {reason}")
+        nxt = server.close_phase()
+        if isinstance(nxt, RoundResult):
+            return nxt
+        msg = nxt if nxt is not None else msg
+
+
+def simulate(cfg: RunConfig, out: str | Path, progress: bool = True) -> list[RoundResult]:
+    set_torch_threads(1)
+    agents, server = build(cfg)
+    rec = RunRecorder(out, cfg)
+    bar = Progress(cfg.iterations) if progress else None
+    results = []
+    try:
+        for _ in range(cfg.iterations):
+            res = run_round(agents, server)
+            row = rec.record(res, server)
+            results.append(res)
+            if bar:
+                bar.show(row)
+    finally:
+        rec.close()
+    return results

@@ -1,0 +1,184 @@
+"""The server state machine: aggregation, rejections, selection, quorum, checkpoints."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from fednpg_server_node import checkpoint
+from fednpg_server_node.aggregation import trust_region_step
+from fednpg_server_node.config import ServerConfig
+from fednpg_server_node.server import FedServer, RoundResult
+from msgs_adapter.envelope import Envelope, make
+
+D = 6
+
+
+def server(algo="admm", agents=(0, 1, 2), **kw) -> tuple[FedServer, list[str]]:
+    log: list[str] = []
+    srv = FedServer.fresh(ServerConfig(algo=algo, **kw), list(agents), np.zeros(D), log=log.append)
+    return srv, log
+
+
+def update(agent, rnd, y, g, algo="admm", **extra) -> Envelope:
+    return make("update", algo, rnd, [np.asarray(y, float), np.asarray(g, float)], agent=agent,
+                eps=1, ret=float(agent), steps=10, **extra)
+
+
+def test_admm_round_averages_and_steps():
+    srv, _ = server()
+    srv.open_round()
+    rng = np.random.default_rng(0)
+    ys = [rng.standard_normal(D) for _ in range(3)]
+    gs = [y + 0.1 for y in ys]
+    for a in range(3):
+        assert srv.offer(update(a, 1, ys[a], gs[a])) is None
+    assert srv.phase_complete()
+    res = srv.close_phase()
+    assert isinstance(res, RoundResult)
+    y = np.mean(ys, axis=0)
+    alpha = math.sqrt(2 * 3 * 0.01 / (np.sum(gs, axis=0) @ y))
+    assert np.allclose(res.theta, alpha * y) and np.allclose(res.y, y)
+    assert res.uplink_bytes == {0: 2 * D * 8, 1: 2 * D * 8, 2: 2 * D * 8}
+    assert res.mean_return == pytest.approx(1.0) and res.env_steps == 30
+
+
+@pytest.mark.parametrize("denom_sign", [-1.0, 0.0, np.nan])
+def test_non_positive_denominator_takes_no_step(denom_sign):
+    theta = np.ones(3)
+    y = np.array([1.0, 0.0, 0.0])
+    g = np.array([denom_sign, 5.0, 5.0])
+    step = trust_region_step(theta, y, g, 2, 0.01, 1.0)
+    assert np.array_equal(step.theta, theta) and step.alpha == 0.0
+    assert "not positive" in step.skipped
+
+
+def test_rejections_are_counted_and_never_aggregated():
+    srv, log = server(agents=(0, 1))
+    srv.open_round()
+    good0, good1 = update(0, 1, np.ones(D), np.ones(D)), update(1, 1, np.ones(D), np.ones(D))
+    bad = {
+        "unknown agent": update(7, 1, np.ones(D), np.ones(D)),
+        "stale": update(0, 0, 1e6 * np.ones(D), np.ones(D)),
+        "wrong algo": update(0, 1, np.ones(D), np.ones(D), algo="fedppo"),
+        "wrong size": update(0, 1, np.ones(D + 1), np.ones(D + 1)),
+        "wrong phase": make("delta", "admm", 1, np.ones(D), agent=0),
+    }
+    for category, msg in bad.items():
+        reason = srv.offer(msg)
+        assert reason is not None and reason.startswith(category), (category, reason)
+    assert srv.offer(good0) is None
+    assert srv.offer(update(0, 1, 1e6 * np.ones(D), np.ones(D))).startswith("duplicate")
+    assert srv.offer(good1) is None
+    res = srv.close_phase()
+    assert np.allclose(res.y, np.ones(D))  # none of the bad vectors got in
+    assert sum(srv.state.rejected.values()) == 6 and srv.state.rejected["duplicate"] == 1
+    assert len([line for line in log if line.startswith("rejected:")]) == 6
+
+
+def test_missing_agent_round_closes_with_the_others():
+    srv, log = server()
+    srv.open_round()
+    srv.offer(update(0, 1, np.ones(D), np.ones(D)))
+    srv.offer(update(2, 1, 3 * np.ones(D), np.ones(D)))
+    assert not srv.phase_complete() and srv.missing() == [1]
+    res = srv.close_phase()  # the driver's deadline passed
+    assert res.participants == [0, 2] and np.allclose(res.y, 2 * np.ones(D))
+    assert any("no answer from agent(s) [1]" in line for line in log)
+    assert srv.open_round().round == 2
+
+
+def test_quorum_not_met_rebroadcasts_same_round():
+    srv, log = server(min_agents=2)
+    first = srv.open_round()
+    srv.offer(update(0, 1, np.ones(D), np.ones(D)))
+    assert srv.close_phase() is None
+    assert srv.current_round == 1 and srv.broadcast is first and "re-broadcasting" in log[-1]
+    srv.offer(update(1, 1, np.ones(D), np.ones(D)))
+    assert isinstance(srv.close_phase(), RoundResult)
+
+
+def test_selection_is_seeded_and_sized():
+    picks = []
+    for _ in range(2):
+        srv, _ = server(agents=range(8), fraction=0.5, seed=3)
+        rounds = []
+        for k in range(4):
+            msg = srv.open_round()
+            sel = [int(a) for a in msg.extra["agents"].split(",")]
+            rounds.append(sel)
+            for a in sel:
+                srv.offer(update(a, k + 1, np.ones(D), np.ones(D)))
+            srv.close_phase()
+        picks.append(rounds)
+    assert picks[0] == picks[1]
+    assert all(len(s) == 4 for s in picks[0]) and len({tuple(s) for s in picks[0]}) > 1
+
+
+def test_unselected_agent_is_rejected():
+    srv, _ = server(agents=range(4), fraction=0.5, seed=0)
+    msg = srv.open_round()
+    left_out = sorted(set(range(4)) - {int(a) for a in msg.extra["agents"].split(",")})
+    assert srv.offer(update(left_out[0], 1, np.ones(D), np.ones(D))).startswith("not selected")
+
+
+def test_checkpoint_restores_exactly(tmp_path):
+    srv, _ = server(agents=range(6), fraction=0.5, seed=11)
+    rng = np.random.default_rng(0)
+
+    def play(s, rnd):
+        msg = s.open_round()
+        for a in map(int, msg.extra["agents"].split(",")):
+            s.offer(update(a, rnd, rng.standard_normal(D), np.ones(D)))
+        return s.close_phase(), msg
+
+    play(srv, 1)
+    path = checkpoint.save(tmp_path / "c.npz", srv.state, {"algo": "admm"})
+    state, meta = checkpoint.load(path)
+    assert meta == {"algo": "admm"} and state.round == 1
+    twin = FedServer(ServerConfig(algo="admm", fraction=0.5, seed=11), list(range(6)), state)
+    assert np.array_equal(twin.state.theta, srv.state.theta) and np.array_equal(twin.state.y, srv.state.y)
+    assert twin.open_round().extra["agents"] == srv.open_round().extra["agents"]
+
+
+def test_corrupt_checkpoint_is_a_one_line_error(tmp_path):
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(b"not a checkpoint")
+    with pytest.raises(ValueError, match="cannot read checkpoint"):
+        checkpoint.load(bad)
+
+
+def test_distributed_cg_equals_direct_solve():
+    rng = np.random.default_rng(5)
+    hs = []
+    for _ in range(3):
+        a = rng.standard_normal((D, D))
+        hs.append(a @ a.T + np.eye(D))
+    gs = [rng.standard_normal(D) for _ in range(3)]
+    srv, _ = server("fednpg-cg", cg_iters=D, cg_tol=1e-30)
+    srv.open_round()
+    for a in range(3):
+        srv.offer(make("grad", "fednpg-cg", 1, gs[a], agent=a, eps=0, steps=1))
+    out, trips = srv.close_phase(), 0
+    while not isinstance(out, RoundResult):
+        trips += 1
+        for a in range(3):
+            assert srv.offer(make("fvp", "fednpg-cg", 1, hs[a] @ out.rows[0], agent=a, it=out.extra["it"])) is None
+        out = srv.close_phase()
+    assert trips == D and out.cg_iterations == D
+    assert np.allclose(out.y, np.linalg.solve(sum(hs), sum(gs)), rtol=1e-8)
+    assert out.uplink_bytes[0] == (1 + D) * D * 8
+
+
+def test_dense_fednpg_solves_averaged_hessian():
+    rng = np.random.default_rng(6)
+    a = rng.standard_normal((D, D))
+    h = a @ a.T + np.eye(D)
+    g = rng.standard_normal(D)
+    srv, _ = server("fednpg", agents=(0,))
+    srv.open_round()
+    srv.offer(make("hessian", "fednpg", 1, [g[None, :], h], agent=0, eps=0, steps=1))
+    res = srv.close_phase()
+    assert np.allclose(res.y, np.linalg.solve(h, g))
+    assert res.uplink_bytes[0] == (D + D * D) * 8
