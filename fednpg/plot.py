@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import csv
 import json
+import warnings
 from pathlib import Path
 
 import matplotlib
@@ -45,10 +46,14 @@ def band(curves: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Mean and 95% normal-approximation interval over seeds, on the shortest common length."""
     n = min(len(c) for c in curves)
     stack = np.vstack([c[:n] for c in curves])
-    mean = np.nanmean(stack, axis=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # rounds where no run finished an episode
+        mean = np.nanmean(stack, axis=0)
     if len(curves) < 2:
         return mean, mean, mean
-    half = 1.96 * np.nanstd(stack, axis=0, ddof=1) / np.sqrt(len(curves))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        half = 1.96 * np.nanstd(stack, axis=0, ddof=1) / np.sqrt(len(curves))
     return mean, mean - half, mean + half
 
 

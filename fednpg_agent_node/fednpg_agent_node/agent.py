@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from msgs_adapter.checks import ConfigError
 from msgs_adapter.envelope import Envelope, EnvelopeError, make
 
 from .admm import AdmmState
@@ -58,7 +59,7 @@ class FedAgent:
         self.ppo = (PPOLearner(self.policy, self.spec.d, cfg.ppo_lr, cfg.ppo_clip, cfg.ppo_epochs,
                                cfg.ppo_minibatch, s + 2) if cfg.algo == "fedppo" else None)
         if cfg.algo == "fednpg" and self.spec.d > cfg.max_dense_d:
-            raise EnvelopeError(
+            raise ConfigError(
                 f"algo=fednpg ships the d x d Hessian; d={self.spec.d} exceeds max_dense_d="
                 f"{cfg.max_dense_d} ({self.spec.d ** 2 * 8 / 1e9:.1f} GB per agent): use fednpg-cg")
         self.problem: LocalProblem | None = None

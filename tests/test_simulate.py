@@ -1,0 +1,100 @@
+"""The simulator end to end: run directory, determinism, baselines agreeing, CLI errors."""
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+import pytest
+
+from fednpg.cli import main
+from fednpg.config import from_dict
+from fednpg.simulate import build, run_round, simulate
+from fednpg_server_node import checkpoint
+
+
+def rows(run):
+    with open(run / "metrics.csv") as f:
+        return [{k: v for k, v in r.items() if k != "wall_time_s"} for r in csv.DictReader(f)]
+
+
+SMALL = {"env": "Swimmer-v4", "agents": 2, "iterations": 2, "steps": 300, "hidden": [16, 16],
+         "keep_checkpoints": 0}
+
+
+def test_same_seed_same_run_different_seed_different_run(tmp_path):
+    for name, seed in (("a", 0), ("b", 0), ("c", 1)):
+        simulate(from_dict({**SMALL, "seed": seed}), tmp_path / name, progress=False)
+    assert rows(tmp_path / "a") == rows(tmp_path / "b")
+    assert rows(tmp_path / "a") != rows(tmp_path / "c")
+    for k in (1, 2):
+        ta = checkpoint.load(checkpoint.path_for(tmp_path / "a" / "checkpoints", k))[0].theta
+        tb = checkpoint.load(checkpoint.path_for(tmp_path / "b" / "checkpoints", k))[0].theta
+        assert np.array_equal(ta, tb)
+
+
+def test_run_directory_contents(tmp_path):
+    assert main(["simulate", "--agents", "2", "--iterations", "3", "--steps", "200", "--hidden", "8,8",
+                 "--out", str(tmp_path / "r"), "--quiet", "--set", "keep_checkpoints=2"]) == 0
+    run = tmp_path / "r"
+    text = (run / "config.yaml").read_text()
+    assert "seed: 0" in text and "torch:" in text and "rho: 0.1" in text
+    metrics = rows(run)
+    assert [r["round"] for r in metrics] == ["1", "2", "3"]
+    d = 8 * 8 + 8 + 8 * 8 + 8 + 8 * 2 + 2 + 2
+    assert all(int(r["uplink_bytes_per_agent"]) == 2 * d * 8 for r in metrics)
+    assert sorted(p.name for p in (run / "checkpoints").iterdir()) == ["round_000002.npz", "round_000003.npz"]
+    assert main(["plot", str(run)]) == 0
+    assert (run / "plots" / "rewards.png").stat().st_size > 1000
+
+
+@pytest.mark.parametrize("algo,per_agent", [("fednpg-cg", lambda d, it: (1 + it) * d * 8),
+                                            ("fedppo", lambda d, it: d * 8),
+                                            ("fednpg", lambda d, it: (d + d * d) * 8)])
+def test_baselines_run_and_count_their_bytes(tmp_path, algo, per_agent):
+    res = simulate(from_dict({**SMALL, "algo": algo, "cg_iters": 4}), tmp_path / algo, progress=False)
+    d = 8 * 16 + 16 + 16 * 16 + 16 + 16 * 2 + 2 + 2
+    for r in res:
+        assert set(r.uplink_bytes.values()) == {per_agent(d, r.cg_iterations)}
+        assert np.isfinite(r.theta).all() and r.step_norm > 0
+
+
+def test_fednpg_and_distributed_cg_give_the_same_updates():
+    """Exact CG (as many iterations as d) reproduces the explicit-Hessian solve."""
+    base = {"env": "Swimmer-v4", "agents": 2, "steps": 200, "hidden": [4], "seed": 3}
+    thetas = {}
+    for algo in ("fednpg", "fednpg-cg"):
+        cfg = from_dict({**base, "algo": algo, "cg_iters": 200, "cg_tol": 1e-30})
+        agents, server = build(cfg)
+        thetas[algo] = [run_round(agents, server).theta for _ in range(3)]
+    for a, b in zip(thetas["fednpg"], thetas["fednpg-cg"]):
+        assert np.allclose(a, b, rtol=1e-7, atol=1e-9)
+    assert not np.allclose(thetas["fednpg"][0], thetas["fednpg"][2])
+
+
+def test_selection_runs_with_fewer_participants(tmp_path):
+    res = simulate(from_dict({**SMALL, "agents": 4, "fraction": 0.5, "iterations": 4}), tmp_path / "s", progress=False)
+    assert all(len(r.participants) == 2 for r in res)
+    assert len({tuple(r.participants) for r in res}) > 1
+
+
+@pytest.mark.parametrize("argv,message", [
+    (["--agents", "0"], "agents must be a positive integer"),
+    (["--eta", "1.5"], "eta must be in (0.0, 1.0]"),
+    (["--rho", "-1"], "rho must be a positive finite number"),
+    (["--algo", "sgd"], "algo must be one of admm, fednpg, fednpg-cg, fedppo"),
+    (["--env", "NoSuchEnv-v0"], "env 'NoSuchEnv-v0' cannot be made"),
+    (["--set", "colour=blue"], "unknown setting(s): colour"),
+    (["--fraction", "0"], "fraction must be in (0.0, 1.0]"),
+    (["--hidden", "64,64", "--set", "max_dense_d=10", "--algo", "fednpg"], "exceeds max_dense_d=10"),
+])
+def test_bad_config_is_one_line_error(tmp_path, capsys, argv, message):
+    assert main(["simulate", "--out", str(tmp_path / "x"), "--quiet", *argv]) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1, err
+
+
+def test_bad_yaml_config(tmp_path, capsys):
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("agents: [1, 2\n")
+    assert main(["simulate", "--config", str(cfg), "--out", str(tmp_path / "x")]) == 2
+    assert "cannot read config" in capsys.readouterr().err
