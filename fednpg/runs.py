@@ -1,22 +1,12 @@
-"""The run directory of DESIGN.md section 5: config.yaml, metrics.csv, checkpoints/, plots/."""
+"""config.yaml of a run directory (DESIGN.md section 5); metrics and checkpoints are the
+server's (fednpg_server_node.run_log), shared by the simulator and the ROS server node."""
 from __future__ import annotations
 
-import csv
-import math
-import sys
-import time
 from pathlib import Path
 
 import yaml
 
-from fednpg_server_node import checkpoint
-from fednpg_server_node.server import FedServer, RoundResult
-
 from .config import RunConfig, from_dict, versions
-
-COLUMNS = ["round", "wall_time_s", "env_steps", "mean_return", "episodes", "participants",
-           "uplink_bytes_per_agent", "downlink_bytes", "step_norm", "alpha", "kl", "cg_iterations",
-           "rejected", "skipped"]
 
 
 def write_config(out: Path, cfg: RunConfig, extra: dict | None = None) -> None:
@@ -27,81 +17,3 @@ def write_config(out: Path, cfg: RunConfig, extra: dict | None = None) -> None:
 def read_config(run: str | Path) -> RunConfig:
     doc = yaml.safe_load((Path(run) / "config.yaml").read_text())
     return from_dict(doc["settings"])
-
-
-class RunRecorder:
-    """Appends one metrics row per round and keeps the newest server checkpoints.
-
-    ``kl`` in row k is what the round-k participants measured on their round-(k-1)
-    batches: the KL of the step taken at the end of round k-1 (empty in round 1).
-    """
-
-    def __init__(self, out: str | Path, cfg: RunConfig):
-        self.out = Path(out)
-        self.cfg = cfg
-        (self.out / "checkpoints").mkdir(parents=True, exist_ok=True)
-        write_config(self.out, cfg)
-        self._file = open(self.out / "metrics.csv", "w", newline="")
-        self._csv = csv.writer(self._file)
-        self._csv.writerow(COLUMNS)
-        self._file.flush()
-        self.t0 = time.perf_counter()
-        self.total_steps = 0
-
-    def record(self, res: RoundResult, server: FedServer) -> dict:
-        self.total_steps += res.env_steps
-        up = sum(res.uplink_bytes.values()) / max(len(res.uplink_bytes), 1)
-        row = {
-            "round": res.round, "wall_time_s": round(time.perf_counter() - self.t0, 3),
-            "env_steps": self.total_steps, "mean_return": _num(res.mean_return), "episodes": res.episodes,
-            "participants": len(res.participants), "uplink_bytes_per_agent": int(up),
-            "downlink_bytes": res.downlink_bytes, "step_norm": repr(res.step_norm), "alpha": repr(res.alpha),
-            "kl": _num(res.kl), "cg_iterations": res.cg_iterations,
-            "rejected": sum(server.state.rejected.values()), "skipped": res.skipped,
-        }
-        self._csv.writerow([row[c] for c in COLUMNS])
-        self._file.flush()
-        ckdir = self.out / "checkpoints"
-        checkpoint.save(checkpoint.path_for(ckdir, res.round), server.state,
-                        {"algo": self.cfg.algo, "env": self.cfg.env, "agents": server.agent_ids})
-        if self.cfg.keep_checkpoints:
-            for old in sorted(ckdir.glob("round_*.npz"))[:-self.cfg.keep_checkpoints]:
-                old.unlink()
-        return row
-
-    def close(self) -> None:
-        self._file.close()
-
-
-def _num(x: float) -> str:
-    return "" if math.isnan(x) else repr(x)
-
-
-class Progress:
-    """One line per round on stderr: round, return, bytes, time per round, time left."""
-
-    def __init__(self, total: int, stream=None):
-        self.total, self.stream = total, stream or sys.stderr
-        self.t0 = time.perf_counter()
-
-    def show(self, row: dict) -> None:
-        k = int(row["round"])
-        el = time.perf_counter() - self.t0
-        left = el / k * (self.total - k) if k else 0.0
-        ret = row["mean_return"]
-        ret_s = f"{float(ret):9.2f}" if ret != "" else "      n/a"
-        print(f"round {k:>4}/{self.total}  return {ret_s}  uplink {_bytes(row['uplink_bytes_per_agent'])}/agent"
-              f"  {el / max(k, 1):6.2f} s/round  left {_clock(left)}", file=self.stream, flush=True)
-
-
-def _bytes(n: float) -> str:
-    for unit in ("B", "kB", "MB", "GB"):
-        if abs(n) < 1000 or unit == "GB":
-            return f"{n:7.1f} {unit}"
-        n /= 1000.0
-    return f"{n} B"
-
-
-def _clock(s: float) -> str:
-    s = int(s)
-    return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}"

@@ -8,10 +8,15 @@ from __future__ import annotations
 from pathlib import Path
 
 from fednpg_agent_node.agent import FedAgent, set_torch_threads
+from fednpg_server_node.run_log import Progress, RunRecorder
 from fednpg_server_node.server import FedServer, RoundResult
 
 from .config import RunConfig
-from .runs import Progress, RunRecorder
+from .runs import write_config
+
+
+def checkpoint_meta(cfg: RunConfig) -> dict:
+    return {"algo": cfg.algo, "env": cfg.env, "agents": list(range(cfg.agents)), "seed": cfg.seed}
 
 
 def build(cfg: RunConfig) -> tuple[list[FedAgent], FedServer]:
@@ -40,7 +45,10 @@ def run_round(agents: list[FedAgent], server: FedServer) -> RoundResult:
 def simulate(cfg: RunConfig, out: str | Path, progress: bool = True) -> list[RoundResult]:
     set_torch_threads(1)
     agents, server = build(cfg)
-    rec = RunRecorder(out, cfg)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_config(out, cfg)
+    rec = RunRecorder(out, cfg.keep_checkpoints, checkpoint_meta(cfg))
     bar = Progress(cfg.iterations) if progress else None
     results = []
     try:
