@@ -1,4 +1,4 @@
-"""The ``fednpg`` command: simulate, plot (run, audit and replay come with the ROS layer)."""
+"""The ``fednpg`` command: simulate, run (ROS 2), plot."""
 from __future__ import annotations
 
 import argparse
@@ -68,6 +68,16 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_run(args: argparse.Namespace) -> int:
+    from .launch import LaunchOptions, run
+    cfg = resolve(args)
+    opts = LaunchOptions(round_timeout_s=args.round_timeout, record=args.record, namespaces=args.namespaces,
+                         domain_id=args.domain_id)
+    code = run(cfg, args.out, opts, progress=not args.quiet)
+    print(f"{'done' if code == 0 else 'failed'}: run directory {args.out} (logs in {args.out}/logs)")
+    return code
+
+
 def cmd_plot(args: argparse.Namespace) -> int:
     from .plot import plot_runs
     for path in plot_runs([Path(r) for r in args.runs], Path(args.out) if args.out else None):
@@ -81,6 +91,14 @@ def parser() -> argparse.ArgumentParser:
     s = sub.add_parser("simulate", help="run a federation in one process (no ROS)")
     add_run_options(s)
     s.set_defaults(func=cmd_simulate)
+    r = sub.add_parser("run", help="run a real ROS 2 federation: server + N agent processes")
+    add_run_options(r)
+    r.add_argument("--record", action=argparse.BooleanOptionalAction, default=False,
+                   help="record all federation traffic to OUT/traffic.mcap")
+    r.add_argument("--namespaces", action="store_true", help="put agent i under /robot_i")
+    r.add_argument("--round-timeout", type=float, default=300.0, help="seconds before a round closes without stragglers")
+    r.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID (default: a random private one)")
+    r.set_defaults(func=cmd_run)
     pl = sub.add_parser("plot", help="PNG reward and communication curves of runs")
     pl.add_argument("runs", nargs="+", help="run directories (runs sharing a config are one curve)")
     pl.add_argument("--out", help="directory for the PNGs (default: first run's plots/)")

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from fednpg_agent_node.agent import FedAgent, set_torch_threads
+from fednpg_agent_node.agent import FedAgent, limit_threads
 from fednpg_server_node.run_log import Progress, RunRecorder
 from fednpg_server_node.server import FedServer, RoundResult
 
@@ -43,7 +43,7 @@ def run_round(agents: list[FedAgent], server: FedServer) -> RoundResult:
 
 
 def simulate(cfg: RunConfig, out: str | Path, progress: bool = True) -> list[RoundResult]:
-    set_torch_threads(1)
+    limit_threads(1)
     agents, server = build(cfg)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

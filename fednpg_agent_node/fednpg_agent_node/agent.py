@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import torch
+from threadpoolctl import threadpool_limits
 
 from msgs_adapter.checks import ConfigError
 from msgs_adapter.envelope import Envelope, EnvelopeError, make
@@ -65,15 +66,28 @@ class FedAgent:
         self.problem: LocalProblem | None = None
         self.round = -1
         self.report: RoundReport | None = None
+        self._last: tuple[tuple, Envelope | None] | None = None
 
     @property
     def d(self) -> int:
         return self.spec.d
 
     def handle(self, msg: Envelope) -> Envelope | None:
-        """Reply to a broadcast, or None when this agent is not selected for the round."""
+        """Reply to a broadcast, or None when this agent is not selected for the round.
+
+        A repeated broadcast (the server re-sends when its quorum was not met) gets the
+        same reply again: the local step, and the ADMM state, advance once per round.
+        """
         if msg.d != self.d:
             raise EnvelopeError(f"broadcast has d={msg.d}, this agent's policy has d={self.d}")
+        key = (msg.round, msg.kind, msg.extra.get("it"))
+        if self._last is not None and self._last[0] == key:
+            return self._last[1]
+        reply = self._reply(msg)
+        self._last = (key, reply)
+        return reply
+
+    def _reply(self, msg: Envelope) -> Envelope | None:
         if msg.kind == "cgvec":
             if self.problem is None or msg.round != self.round:
                 raise EnvelopeError(f"cgvec for round {msg.round}, but this agent's batch is of round {self.round}")
@@ -133,6 +147,12 @@ class FedAgent:
         return make("delta", algo, rnd, delta, agent=self.id, **extra), 0
 
 
-def set_torch_threads(n: int = 1) -> None:
-    """One torch thread per agent: several agents per 2-core machine oversubscribe otherwise."""
+def limit_threads(n: int = 1) -> None:
+    """One torch and one BLAS thread per agent process.
+
+    Several agents per 2-core machine oversubscribe otherwise, and the thread count
+    changes the rounding of large matmuls: the simulator and the ROS nodes must use the
+    same count to produce the same theta sequence.
+    """
     torch.set_num_threads(n)
+    threadpool_limits(n)

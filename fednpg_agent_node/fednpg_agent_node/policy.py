@@ -44,7 +44,19 @@ class PolicySpec:
         return out
 
     def init_theta(self, seed: int) -> np.ndarray:
-        """Orthogonal init (gain sqrt 2 hidden, 0.01 output), zero biases, log_std = 0."""
+        """Orthogonal init (gain sqrt 2 hidden, 0.01 output), zero biases, log_std = 0.
+
+        Single-threaded: torch's QR rounds differently with more threads, and every
+        process that makes theta^0 must make the same one.
+        """
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)
+        try:
+            return self._orthogonal(seed)
+        finally:
+            torch.set_num_threads(threads)
+
+    def _orthogonal(self, seed: int) -> np.ndarray:
         gen = torch.Generator().manual_seed(seed)
         theta = np.zeros(self.d)
         shapes = self.layer_shapes

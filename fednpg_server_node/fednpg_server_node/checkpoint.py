@@ -11,6 +11,10 @@ import numpy as np
 from .server import ServerState
 
 
+class CheckpointError(ValueError):
+    """A checkpoint that cannot be used; the message is one line."""
+
+
 def save(path: str | Path, state: ServerState, meta: dict | None = None) -> Path:
     """Write ``state`` (and free-form ``meta``) to ``path`` via a temp file and rename."""
     path = Path(path)
@@ -27,15 +31,15 @@ def save(path: str | Path, state: ServerState, meta: dict | None = None) -> Path
 
 
 def load(path: str | Path) -> tuple[ServerState, dict]:
-    """Read a checkpoint back: (state, meta). Raises ValueError with a one-line reason."""
+    """Read a checkpoint back: (state, meta). Raises CheckpointError with a one-line reason."""
     try:
         with np.load(path) as z:
             theta, y = z["theta"].astype(np.float64), z["y"].astype(np.float64)
             info = json.loads(z["info"].tobytes().decode())
     except (OSError, KeyError, ValueError) as err:
-        raise ValueError(f"cannot read checkpoint {path}: {err}") from None
+        raise CheckpointError(f"cannot read checkpoint {path}: {err}") from None
     if theta.shape != y.shape or theta.ndim != 1 or not np.isfinite(theta).all():
-        raise ValueError(f"checkpoint {path} is corrupt: theta {theta.shape}, y {y.shape}")
+        raise CheckpointError(f"checkpoint {path} is corrupt: theta {theta.shape}, y {y.shape}")
     return ServerState(theta, y, int(info["round"]), info["rng_state"], Counter(info["rejected"])), info["meta"]
 
 

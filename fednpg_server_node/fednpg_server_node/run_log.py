@@ -25,16 +25,19 @@ class RunRecorder:
     batches: the KL of the step taken at the end of round k-1 (empty in round 1).
     """
 
-    def __init__(self, out: str | Path, keep_checkpoints: int, meta: dict):
+    def __init__(self, out: str | Path, keep_checkpoints: int, meta: dict, append: bool = False):
         self.out = Path(out)
         self.keep, self.meta = keep_checkpoints, meta
         (self.out / "checkpoints").mkdir(parents=True, exist_ok=True)
-        self._file = open(self.out / "metrics.csv", "w", newline="")
+        path = self.out / "metrics.csv"
+        previous = list(csv.DictReader(open(path))) if append and path.exists() else []
+        self._file = open(path, "a" if previous else "w", newline="")
         self._csv = csv.writer(self._file)
-        self._csv.writerow(COLUMNS)
-        self._file.flush()
-        self.t0 = time.perf_counter()
-        self.total_steps = 0
+        if not previous:
+            self._csv.writerow(COLUMNS)
+            self._file.flush()
+        self.t0 = time.perf_counter() - (float(previous[-1]["wall_time_s"]) if previous else 0.0)
+        self.total_steps = int(previous[-1]["env_steps"]) if previous else 0
 
     def record(self, res: RoundResult, server: FedServer) -> dict:
         self.total_steps += res.env_steps
@@ -77,7 +80,7 @@ class Progress:
         left = el / k * (self.total - k) if k else 0.0
         ret = row["mean_return"]
         ret_s = f"{float(ret):9.2f}" if ret != "" else "      n/a"
-        print(f"round {k:>4}/{self.total}  return {ret_s}  uplink {_bytes(row['uplink_bytes_per_agent'])}/agent"
+        print(f"round {k:>4}/{self.total}  return {ret_s}  uplink {_bytes(float(row['uplink_bytes_per_agent']))}/agent"
               f"  {el / max(k, 1):6.2f} s/round  left {_clock(left)}", file=self.stream, flush=True)
 
 

@@ -207,7 +207,7 @@ class FedServer:
         y, step = result
         if step.skipped:
             self.log(f"round {self.current_round}: no step: {step.skipped}")
-        msgs = list(self.received.values())
+        msgs = [self.received[a] for a in sorted(self.received)]  # arrival order must not matter
         eps = sum(int(m.extra.get("eps", 0)) for m in msgs)
         ret_sum = sum(float(m.extra["ret"]) * int(m.extra["eps"]) for m in msgs if "ret" in m.extra)
         kls = [float(m.extra["kl"]) for m in msgs if "kl" in m.extra]

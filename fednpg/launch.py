@@ -1,0 +1,212 @@
+"""``fednpg run``: a real ROS 2 federation on this machine, one process per node.
+
+Server, N agents (and the recorder) each get a params file and a log under the run
+directory, a private ROS_DOMAIN_ID and localhost-only discovery. Everything is torn
+down on success, failure or Ctrl-C: no orphan processes, no Fast DDS segments left in
+/dev/shm.
+"""
+from __future__ import annotations
+
+import csv
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+from fednpg_agent_node.initial import write_initial_checkpoint
+from fednpg_server_node import checkpoint
+from fednpg_server_node.run_log import Progress
+from msgs_adapter.dds_env import apply_large_message_profile
+
+from .config import SERVER_KEYS, RunConfig
+from .runs import write_config
+from .simulate import checkpoint_meta
+
+
+@dataclass
+class LaunchOptions:
+    round_timeout_s: float = 300.0
+    start_timeout_s: float = 120.0
+    record: bool = False
+    namespaces: bool = False          # agent i under /robot_i, as on a fleet
+    domain_id: int | None = None
+    extra_env: dict[str, str] = field(default_factory=dict)
+
+
+def ros_env(domain_id: int | None = None) -> dict[str, str]:
+    """Environment of every node: private domain, localhost discovery, large-message profile."""
+    env = dict(os.environ)
+    env["ROS_DOMAIN_ID"] = str(domain_id if domain_id is not None else random.randint(1, 200))
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env["OPENBLAS_NUM_THREADS"] = env["OMP_NUM_THREADS"] = "1"  # one core per agent process
+    env["PYTHONUNBUFFERED"] = "1"
+    return apply_large_message_profile(env)
+
+
+def write_params(path: Path, params: dict) -> Path:
+    path.write_text(yaml.safe_dump({"/**": {"ros__parameters": params}}, sort_keys=False))
+    return path
+
+
+def node_params(cfg: RunConfig, out: Path, opts: LaunchOptions) -> tuple[dict, list[dict]]:
+    server = {k: getattr(cfg.server, k) for k in sorted(SERVER_KEYS)}
+    server.update(algo=cfg.algo, seed=cfg.seed, run_dir=str(out.resolve()), iterations=cfg.iterations,
+                  agents=list(range(cfg.agents)), keep_checkpoints=cfg.keep_checkpoints,
+                  round_timeout_s=float(opts.round_timeout_s), start_timeout_s=float(opts.start_timeout_s),
+                  checkpoint=str(checkpoint.path_for(out.resolve() / "checkpoints", 0)))
+    agent = {k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(cfg.agent).items()}
+    agents = [{**agent, "agent_id": i, "seed": cfg.seed} for i in range(cfg.agents)]
+    return server, agents
+
+
+class Federation:
+    """The child processes of one run, and their clean teardown."""
+
+    def __init__(self, out: Path, env: dict[str, str]):
+        self.out, self.env = out, env
+        self.procs: dict[str, subprocess.Popen] = {}
+        (out / "logs").mkdir(parents=True, exist_ok=True)
+        self.shm_before = _shm_files()
+
+    def start(self, name: str, module: str, params: Path | None = None, args: list[str] | None = None) -> None:
+        cmd = [sys.executable, "-m", module, *(args or [])]
+        if params is not None:
+            cmd += ["--ros-args", "--params-file", str(params)]
+        log = open(self.out / "logs" / f"{name}.log", "w")
+        self.procs[name] = subprocess.Popen(cmd, env=self.env, stdout=log, stderr=subprocess.STDOUT,
+                                            stdin=subprocess.DEVNULL, start_new_session=True)
+        log.close()
+
+    def alive(self) -> list[str]:
+        return [n for n, p in self.procs.items() if p.poll() is None]
+
+    def stop(self, names: list[str] | None = None, grace_s: float = 10.0) -> None:
+        """SIGINT (rclpy shuts down cleanly), then SIGKILL whatever is left."""
+        targets = [self.procs[n] for n in (names or list(self.procs)) if self.procs[n].poll() is None]
+        for p in targets:
+            _signal_group(p, signal.SIGINT)
+        deadline = time.monotonic() + grace_s
+        for p in targets:
+            try:
+                p.wait(timeout=max(deadline - time.monotonic(), 0.1))
+            except subprocess.TimeoutExpired:
+                _signal_group(p, signal.SIGKILL)
+                p.wait()
+
+    def clean_shm(self) -> list[str]:
+        """Remove Fast DDS shared-memory files this run created and left (after a SIGKILL).
+
+        A file still mapped or open by a live process (another federation, say) is kept.
+        """
+        removed, busy = [], _shm_in_use()
+        for name in sorted(_shm_files() - self.shm_before - busy):
+            if name.startswith(("fastrtps_", "fast_datasharing", "sem.fastrtps_")):
+                try:
+                    os.unlink(f"/dev/shm/{name}")
+                    removed.append(name)
+                except OSError:
+                    pass
+        return removed
+
+
+def _shm_files() -> set[str]:
+    try:
+        return set(os.listdir("/dev/shm"))
+    except OSError:
+        return set()
+
+
+def _shm_in_use() -> set[str]:
+    """Names under /dev/shm that some live process has mapped or open."""
+    used: set[str] = set()
+    for pid in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            with open(f"/proc/{pid}/maps") as f:
+                used.update(line.rsplit("/dev/shm/", 1)[1].strip() for line in f if "/dev/shm/" in line)
+            for fd in os.listdir(f"/proc/{pid}/fd"):
+                target = os.readlink(f"/proc/{pid}/fd/{fd}")
+                if target.startswith("/dev/shm/"):
+                    used.add(target[len("/dev/shm/"):])
+        except OSError:
+            continue
+    return {name.removesuffix(" (deleted)") for name in used}
+
+
+def _signal_group(p: subprocess.Popen, sig: int) -> None:
+    try:
+        os.killpg(p.pid, sig)
+    except ProcessLookupError:
+        pass
+
+
+def prepare(cfg: RunConfig, out: Path) -> None:
+    """config.yaml and the round-0 server checkpoint (theta^0 is the policy's seeded init)."""
+    out.mkdir(parents=True, exist_ok=True)
+    write_config(out, cfg)
+    write_initial_checkpoint(checkpoint.path_for(out / "checkpoints", 0), cfg.env, cfg.agent.hidden, cfg.seed,
+                             cfg.server, list(range(cfg.agents)), checkpoint_meta(cfg))
+
+
+def run(cfg: RunConfig, out: str | Path, opts: LaunchOptions | None = None, progress: bool = True) -> int:
+    """Start the federation, show progress from metrics.csv, tear down; exit status of the server."""
+    opts, out = opts or LaunchOptions(), Path(out)
+    prepare(cfg, out)
+    env = {**ros_env(opts.domain_id), **opts.extra_env}
+    server_p, agents_p = node_params(cfg, out, opts)
+    params = out / "params"
+    params.mkdir(exist_ok=True)
+    fed = Federation(out, env)
+    bar = Progress(cfg.iterations) if progress else None
+    code = 1
+    try:
+        if opts.record:
+            fed.start("recorder", "msgs_adapter.recorder", args=["--out", str(out / "traffic.mcap")])
+        fed.start("server", "fednpg_server_node.node", write_params(params / "server.yaml", server_p))
+        for p in agents_p:
+            ns = ["--ros-args", "-r", f"__ns:=/robot_{p['agent_id']}"] if opts.namespaces else []
+            fed.start(f"agent_{p['agent_id']}", "fednpg_agent_node.node",
+                      write_params(params / f"agent_{p['agent_id']}.yaml", p), ns)
+        code = _monitor(fed, out / "metrics.csv", bar)
+    except KeyboardInterrupt:
+        print("fednpg run: interrupted, stopping every node", file=sys.stderr)
+        code = 130
+    finally:
+        agents = [n for n in fed.procs if n.startswith("agent_")]
+        fed.stop(agents, grace_s=15.0)
+        fed.stop(["server"])
+        fed.stop()
+        left = fed.clean_shm()
+        if left:
+            print(f"fednpg run: removed {len(left)} stale Fast DDS file(s) from /dev/shm", file=sys.stderr)
+    return code
+
+
+def _monitor(fed: Federation, metrics: Path, bar: Progress | None) -> int:
+    shown = 0
+    reported_dead: set[str] = set()
+    while True:
+        server_code = fed.procs["server"].poll()
+        if metrics.exists():
+            with open(metrics) as f:
+                rows = [r for r in csv.DictReader(f) if r.get("skipped") is not None]  # complete lines only
+            for row in rows[shown:]:
+                if bar:
+                    bar.show(row)
+            shown = len(rows)
+        for name in fed.procs:
+            if name.startswith("agent_") and name not in reported_dead and fed.procs[name].poll() not in (None, 0):
+                reported_dead.add(name)
+                print(f"fednpg run: {name} exited with {fed.procs[name].returncode} "
+                      f"(see {fed.out}/logs/{name}.log); the server goes on without it", file=sys.stderr)
+        if server_code is not None:
+            if server_code:
+                print(f"fednpg run: server exited with {server_code}; its log:\n"
+                      + (fed.out / "logs" / "server.log").read_text()[-2000:], file=sys.stderr)
+            return server_code
+        time.sleep(0.3)

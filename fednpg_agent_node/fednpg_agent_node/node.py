@@ -1,0 +1,112 @@
+"""ROS 2 node ``fednpg_agent``: one robot's agent, a thin adapter over FedAgent.
+
+It registers with the server (agent id, d, and the resolved name of its update topic,
+so it may live under a robot namespace), answers every broadcast on the global topic
+with the core's local step, and publishes timings and returns on its metrics topic.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+
+from msgs_adapter.dds_env import apply_large_message_profile
+
+apply_large_message_profile()  # before rclpy loads the RMW: large-message Fast DDS profile
+
+import rclpy  # noqa: E402
+from rclpy.exceptions import InvalidParameterTypeException  # noqa: E402
+from rclpy.executors import ExternalShutdownException  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from std_msgs.msg import Float64MultiArray, String  # noqa: E402
+
+from msgs_adapter import qos  # noqa: E402
+from msgs_adapter.checks import ConfigError  # noqa: E402
+from msgs_adapter.codec import from_msg, to_msg  # noqa: E402
+from msgs_adapter.envelope import EnvelopeError  # noqa: E402
+
+from .agent import FedAgent, limit_threads  # noqa: E402
+from .config import AgentConfig, task_defaults  # noqa: E402
+
+
+class AgentNode(Node):
+    def __init__(self) -> None:
+        super().__init__("fednpg_agent")
+        self.declare_parameter("agent_id", 0)
+        self.declare_parameter("seed", 0)
+        self.declare_parameter("env_id", "Swimmer-v4")
+        self.declare_parameter("global_topic", qos.GLOBAL_TOPIC)
+        agent_id = self.get_parameter("agent_id").value
+        seed = self.get_parameter("seed").value
+        if agent_id < 0 or seed < 0:
+            raise ConfigError(f"agent_id and seed must be non-negative, got {agent_id}, {seed}")
+        self.agent = FedAgent(agent_id, self._config(), seed)
+        self.pub = self.create_publisher(Float64MultiArray, qos.update_topic(agent_id), qos.large_vectors())
+        self.metrics = self.create_publisher(String, qos.metrics_topic(agent_id), qos.metrics())
+        self.register = self.create_publisher(String, qos.REGISTER_TOPIC, qos.registration())
+        self.create_subscription(Float64MultiArray, self.get_parameter("global_topic").value,
+                                 self._on_global, qos.large_vectors())
+        self.register.publish(String(data=json.dumps({
+            "agent": agent_id, "d": self.agent.d, "update_topic": self.pub.topic_name,
+            "metrics_topic": self.metrics.topic_name})))
+        self.done = False
+        self.get_logger().info(f"agent {agent_id}: {self.agent.cfg.env_id} {self.agent.cfg.algo} d={self.agent.d}, "
+                               f"publishing on {self.pub.topic_name}")
+
+    def _config(self) -> AgentConfig:
+        """Every AgentConfig field is a declared parameter; task defaults follow env_id."""
+        env_id = self.get_parameter("env_id").value
+        base = dataclasses.asdict(AgentConfig(env_id=env_id, **{k: v for k, v in task_defaults(env_id).items()
+                                                                 if k != "iterations"}))
+        values = {"env_id": env_id}
+        for name, default in base.items():
+            if name == "env_id":
+                continue
+            self.declare_parameter(name, list(default) if isinstance(default, tuple) else default)
+            values[name] = self.get_parameter(name).value
+        return AgentConfig(**values)
+
+    def _on_global(self, msg: Float64MultiArray) -> None:
+        try:
+            env = from_msg(msg)
+            if env.extra.get("done") == "1":
+                self.get_logger().info(f"server finished after round {env.round - 1}: shutting down")
+                self.done = True
+                return
+            reply = self.agent.handle(env)
+        except EnvelopeError as err:
+            self.get_logger().warning(f"ignored broadcast: {err}")
+            return
+        if reply is None:
+            return
+        self.pub.publish(to_msg(reply))
+        rep = self.agent.report
+        if rep is not None and rep.round == env.round and env.kind == "global":
+            self.metrics.publish(String(data=json.dumps({
+                "agent": self.agent.id, "round": rep.round, "returns": rep.episode_returns, "env_steps": rep.env_steps,
+                "timings_s": rep.timings, "cg_iterations": rep.cg_iterations})))
+
+
+def main(argv: list[str] | None = None) -> int:
+    limit_threads(1)
+    rclpy.init(args=argv if argv is not None else sys.argv)
+    code, node = 0, None
+    try:
+        node = AgentNode()
+        while rclpy.ok() and not node.done:
+            rclpy.spin_once(node, timeout_sec=0.5)
+        node.pub.wait_for_all_acked(rclpy.duration.Duration(seconds=10))
+    except (ConfigError, InvalidParameterTypeException) as err:
+        print(f"fednpg_agent: error: {err}", file=sys.stderr)
+        code = 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        code = 130
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

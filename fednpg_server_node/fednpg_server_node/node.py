@@ -1,0 +1,176 @@
+"""ROS 2 node ``fednpg_server``: a thin adapter between DDS topics and FedServer.
+
+Parameters in, topics out; every decision (selection, validation, aggregation, the
+step) is FedServer's. Agents announce themselves on the registration topic with the
+resolved name of their update topic, so they may live in any namespace.
+"""
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+from msgs_adapter.dds_env import apply_large_message_profile
+
+apply_large_message_profile()  # before rclpy loads the RMW: large-message Fast DDS profile
+
+import rclpy  # noqa: E402
+from rclpy.exceptions import InvalidParameterTypeException  # noqa: E402
+from rclpy.executors import ExternalShutdownException  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+from std_msgs.msg import Float64MultiArray, String  # noqa: E402
+
+from msgs_adapter import qos  # noqa: E402
+from msgs_adapter.checks import ConfigError  # noqa: E402
+from msgs_adapter.codec import from_msg, to_msg  # noqa: E402
+from msgs_adapter.envelope import EnvelopeError, make  # noqa: E402
+
+from . import checkpoint  # noqa: E402
+from .config import ServerConfig  # noqa: E402
+from .run_log import Progress, RunRecorder  # noqa: E402
+from .server import FedServer, RoundResult  # noqa: E402
+
+
+class ServerNode(Node):
+    def __init__(self) -> None:
+        super().__init__("fednpg_server")
+        p = self._params()
+        self.cfg = ServerConfig(**{k: p[k] for k in ("algo", "delta", "eta", "fraction", "min_agents",
+                                                       "cg_iters", "cg_tol", "seed")})
+        for key in ("iterations", "round_timeout_s", "start_timeout_s"):
+            if p[key] <= 0:
+                raise ConfigError(f"{key} must be positive, got {p[key]}")
+        self.iterations, self.timeout, self.start_timeout = p["iterations"], p["round_timeout_s"], p["start_timeout_s"]
+        self.run_dir = Path(p["run_dir"])
+        ck = Path(p["checkpoint"]) if p["checkpoint"] else checkpoint.latest(self.run_dir / "checkpoints")
+        if ck is None:
+            raise ConfigError("no checkpoint: set the 'checkpoint' parameter to an initial state (fednpg run writes one)")
+        state, meta = checkpoint.load(ck)
+        ids = list(p["agents"] or []) or meta.get("agents") or []
+        if not ids:
+            raise ConfigError("no agent ids: set the 'agents' parameter, e.g. [0, 1, 2]")
+        self.server = FedServer(self.cfg, [int(i) for i in ids], state, log=self.get_logger().warning)
+        self.recorder = RunRecorder(self.run_dir, p["keep_checkpoints"], {**meta, "agents": self.server.agent_ids},
+                                    append=state.round > 0)
+        self.progress = Progress(self.iterations)
+        self.get_logger().info(f"{self.cfg.algo}: d={self.server.d}, agents {self.server.agent_ids}, "
+                               f"from round {state.round} ({ck})")
+        self.pub = self.create_publisher(Float64MultiArray, p["global_topic"], qos.large_vectors())
+        self.status = self.create_publisher(String, qos.STATUS_TOPIC, qos.registration())
+        self.create_subscription(String, qos.REGISTER_TOPIC, self._on_register, qos.registration())
+        self.registered: dict[int, str] = {}
+        self.deadline = 0.0
+        self.t_start = time.monotonic()
+        self.finished = False
+        self.create_timer(0.02, self._tick)
+
+    def _params(self) -> dict:
+        defaults = {
+            "run_dir": "runs/ros", "checkpoint": "", "agents": Parameter.Type.INTEGER_ARRAY, "algo": "admm", "delta": 0.01,
+            "eta": 1.0, "fraction": 1.0, "min_agents": 1, "cg_iters": 10, "cg_tol": 1e-10, "seed": 0,
+            "iterations": 10, "keep_checkpoints": 5, "round_timeout_s": 600.0, "start_timeout_s": 300.0,
+            "global_topic": qos.GLOBAL_TOPIC,
+        }
+        for name, value in defaults.items():
+            self.declare_parameter(name, value)
+        return {name: self.get_parameter(name).value for name in defaults}
+
+    # ---- registration ----------------------------------------------------------------
+    def _on_register(self, msg: String) -> None:
+        try:
+            info = json.loads(msg.data)
+            agent, topic, d = int(info["agent"]), str(info["update_topic"]), int(info["d"])
+        except (ValueError, KeyError, TypeError) as err:
+            self.server.reject("malformed", f"malformed: registration {msg.data[:80]!r}: {err}")
+            return
+        if agent in self.registered:
+            return
+        if agent not in self.server.agent_ids or d != self.server.d:
+            self.server.reject("unknown agent", f"unknown agent: registration of agent {agent} (d={d}); "
+                                                f"server has agents {self.server.agent_ids}, d={self.server.d}")
+            return
+        self.registered[agent] = topic
+        self.create_subscription(Float64MultiArray, topic, self._on_update, qos.large_vectors())
+        self.get_logger().info(f"agent {agent} registered ({topic}); {len(self.registered)}/{len(self.server.agent_ids)}")
+
+    def _on_update(self, msg: Float64MultiArray) -> None:
+        try:
+            env = from_msg(msg)
+        except EnvelopeError as err:
+            self.server.reject("malformed", f"malformed: {err}")
+            self._publish_status()
+            return
+        if self.server.offer(env) is not None:
+            self._publish_status()
+
+    # ---- the round loop --------------------------------------------------------------
+    def _ready(self) -> bool:
+        everyone = len(self.registered) == len(self.server.agent_ids)
+        late = time.monotonic() - self.t_start > self.start_timeout and len(self.registered) >= self.cfg.min_agents
+        return (everyone or late) and self.pub.get_subscription_count() >= len(self.registered)
+
+    def _tick(self) -> None:
+        if self.finished:
+            return
+        if not self.server.round_open:
+            if self.server.state.round >= self.iterations:
+                return self._finish()
+            if self._ready():
+                self._broadcast(self.server.open_round())
+            return
+        if not (self.server.phase_complete() or time.monotonic() > self.deadline):
+            return
+        out = self.server.close_phase()
+        if out is None:
+            self._broadcast(self.server.broadcast)
+        elif isinstance(out, RoundResult):
+            row = self.recorder.record(out, self.server)
+            self.progress.show(row)
+            self._publish_status()
+        else:
+            self._broadcast(out)
+
+    def _broadcast(self, env) -> None:
+        self.pub.publish(to_msg(env))
+        self.deadline = time.monotonic() + self.timeout
+
+    def _publish_status(self) -> None:
+        st = self.server.state
+        self.status.publish(String(data=json.dumps({
+            "round": st.round, "registered": sorted(self.registered), "rejected": dict(st.rejected)})))
+
+    def _finish(self) -> None:
+        """Tell the agents to stop (a final global with done=1), then leave spin()."""
+        st = self.server.state
+        self.pub.publish(to_msg(make("global", self.cfg.algo, st.round + 1, [st.theta, st.y],
+                                     agents=",".join(map(str, self.server.agent_ids)), done=1)))
+        self.pub.wait_for_all_acked(rclpy.duration.Duration(seconds=10))
+        self.recorder.close()
+        self.get_logger().info(f"finished {st.round} rounds; rejected {dict(st.rejected) or 'nothing'}")
+        self.finished = True
+
+
+def main(argv: list[str] | None = None) -> int:
+    rclpy.init(args=argv if argv is not None else sys.argv)
+    code = 0
+    node = None
+    try:
+        node = ServerNode()
+        while rclpy.ok() and not node.finished:
+            rclpy.spin_once(node, timeout_sec=0.1)
+    except (ConfigError, checkpoint.CheckpointError, InvalidParameterTypeException) as err:
+        print(f"fednpg_server: error: {err}", file=sys.stderr)
+        code = 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        code = 130
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())
