@@ -104,7 +104,7 @@ class Federation:
 
         A file still mapped or open by a live process (another federation, say) is kept.
         """
-        removed, busy = [], _shm_in_use()
+        removed, busy = [], shm_in_use()
         for name in sorted(_shm_files() - self.shm_before - busy):
             if name.startswith(("fastrtps_", "fast_datasharing", "sem.fastrtps_")):
                 try:
@@ -122,7 +122,7 @@ def _shm_files() -> set[str]:
         return set()
 
 
-def _shm_in_use() -> set[str]:
+def shm_in_use() -> set[str]:
     """Names under /dev/shm that some live process has mapped or open."""
     used: set[str] = set()
     for pid in filter(str.isdigit, os.listdir("/proc")):

@@ -16,7 +16,7 @@ from msgs_adapter.dds_env import apply_large_message_profile
 apply_large_message_profile()  # before rclpy loads the RMW: large-message Fast DDS profile
 
 import rclpy  # noqa: E402
-from rclpy.exceptions import InvalidParameterTypeException  # noqa: E402
+from rclpy.exceptions import InvalidParameterTypeException, ParameterUninitializedException  # noqa: E402
 from rclpy.executors import ExternalShutdownException  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
@@ -75,7 +75,13 @@ class ServerNode(Node):
         }
         for name, value in defaults.items():
             self.declare_parameter(name, value)
-        return {name: self.get_parameter(name).value for name in defaults}
+        values = {}
+        for name in defaults:
+            try:
+                values[name] = self.get_parameter(name).value
+            except ParameterUninitializedException:  # 'agents' may come from the checkpoint instead
+                values[name] = None
+        return values
 
     # ---- registration ----------------------------------------------------------------
     def _on_register(self, msg: String) -> None:

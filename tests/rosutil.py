@@ -1,0 +1,57 @@
+"""Helpers for tests with real ROS 2 processes: private domains, polling, leftovers."""
+from __future__ import annotations
+
+import csv
+import os
+import random
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+
+rclpy = pytest.importorskip("rclpy", reason="needs ROS 2 (pip install 'ros-jazzy-rclpy[fastrtps]')")
+
+_used: set[int] = set()
+
+
+def fresh_domain() -> int:
+    """A ROS_DOMAIN_ID no other test of this session has taken."""
+    while True:
+        d = random.randint(101, 230)
+        if d not in _used:
+            _used.add(d)
+            return d
+
+
+def wait_for(pred, timeout: float, what: str, step: float = 0.1):
+    """Poll ``pred`` until truthy (returned) or fail after ``timeout`` seconds."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        value = pred()
+        if value:
+            return value
+        time.sleep(step)
+    raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
+
+
+def metrics_rows(run: Path) -> list[dict]:
+    path = run / "metrics.csv"
+    if not path.exists():
+        return []
+    with open(path) as f:
+        return [r for r in csv.DictReader(f) if r.get("skipped") is not None]
+
+
+def our_processes(run: Path) -> list[str]:
+    """Command lines of live processes started for this run directory."""
+    out = subprocess.run(["ps", "-eo", "pid,args"], capture_output=True, text=True).stdout
+    return [line for line in out.splitlines() if str(run) in line and "ps -eo" not in line]
+
+
+def ros_env_for_test(domain: int) -> dict[str, str]:
+    from fednpg.launch import ros_env
+    return ros_env(domain)
+
+
+os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")

@@ -1,0 +1,103 @@
+"""Real nodes in separate processes over Fast DDS, on private domain ids."""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+
+import numpy as np
+
+from rosutil import fresh_domain, metrics_rows, our_processes, wait_for  # noqa: I001  (skips without rclpy)
+
+from fednpg.config import from_dict
+from fednpg.launch import Federation, LaunchOptions, node_params, prepare, ros_env, run, shm_in_use, write_params
+from fednpg.simulate import simulate
+from fednpg_server_node import checkpoint
+
+SWIMMER_3 = {"env": "Swimmer-v4", "agents": 3, "iterations": 3, "steps": 600, "seed": 4, "keep_checkpoints": 0}
+
+
+def thetas(run_dir, rounds):
+    return [checkpoint.load(checkpoint.path_for(run_dir / "checkpoints", k))[0] for k in rounds]
+
+
+def test_ros_run_is_bit_identical_to_simulator(tmp_path):
+    """Same seed and config: the ROS federation's theta after every round == the simulator's.
+
+    Bit-identical, not merely close: both drive the same core objects with the same
+    random streams, with one torch and one BLAS thread, and the wire carries float64
+    bytes unchanged.
+    """
+    cfg = from_dict(SWIMMER_3)
+    assert run(cfg, tmp_path / "ros", LaunchOptions(round_timeout_s=120, domain_id=fresh_domain(),
+                                                    namespaces=True), progress=False) == 0
+    simulate(cfg, tmp_path / "sim", progress=False)
+    for ros, sim in zip(thetas(tmp_path / "ros", [1, 2, 3]), thetas(tmp_path / "sim", [1, 2, 3])):
+        assert np.array_equal(ros.theta, sim.theta) and np.array_equal(ros.y, sim.y)
+    strip = lambda rows: [{k: v for k, v in r.items() if k != "wall_time_s"} for r in rows]  # noqa: E731
+    assert strip(metrics_rows(tmp_path / "ros")) == strip(metrics_rows(tmp_path / "sim"))
+    assert not our_processes(tmp_path / "ros")
+    logs = sorted(p.name for p in (tmp_path / "ros" / "logs").iterdir())
+    assert logs == ["agent_0.log", "agent_1.log", "agent_2.log", "server.log"]
+    assert "/robot_1/fednpg/agent_1/update" in (tmp_path / "ros" / "logs" / "agent_1.log").read_text()
+
+
+def test_killed_agent_round_completes_by_deadline(tmp_path):
+    cfg = from_dict({**SWIMMER_3, "iterations": 4, "steps": 300})
+    out = tmp_path / "run"
+    prepare(cfg, out)
+    opts = LaunchOptions(round_timeout_s=6.0)
+    server_p, agents_p = node_params(cfg, out, opts)
+    fed = Federation(out, ros_env(fresh_domain()))
+    (out / "params").mkdir()
+    try:
+        fed.start("server", "fednpg_server_node.node", write_params(out / "params" / "server.yaml", server_p))
+        for p in agents_p:
+            fed.start(f"agent_{p['agent_id']}", "fednpg_agent_node.node",
+                      write_params(out / "params" / f"agent_{p['agent_id']}.yaml", p))
+        wait_for(lambda: len(metrics_rows(out)) >= 1, 120, "round 1")
+        os.killpg(fed.procs["agent_1"].pid, signal.SIGKILL)
+        assert fed.procs["server"].wait(timeout=120) == 0
+    finally:
+        fed.stop()
+        fed.clean_shm()
+    rows = metrics_rows(out)
+    assert [r["participants"] for r in rows] == ["3", "2", "2", "2"] or \
+        [r["participants"] for r in rows] == ["3", "3", "2", "2"]  # the kill may land after round 2's reply
+    assert "no answer from agent(s) [1]" in (out / "logs" / "server.log").read_text()
+    assert not our_processes(out)
+
+
+def test_ctrl_c_tears_everything_down(tmp_path):
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "fednpg.cli", "run", "--agents", "2", "--iterations", "50", "--steps", "300",
+           "--hidden", "16,16", "--out", str(out), "--domain-id", str(fresh_domain())]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        wait_for(lambda: len(metrics_rows(out)) >= 1, 120, "round 1")
+        shm_before = set(os.listdir("/dev/shm"))
+        proc.send_signal(signal.SIGINT)
+        output = proc.communicate(timeout=60)[0]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, output
+    assert "interrupted" in output
+    assert not our_processes(out)
+    new = set(os.listdir("/dev/shm")) - shm_before - shm_in_use()  # others' live segments are not ours
+    assert not {f for f in new if f.startswith(("fastrtps", "sem.fastrtps"))}, new
+    assert checkpoint.latest(out / "checkpoints") is not None
+
+
+def test_bad_parameter_is_one_line_error(tmp_path):
+    env = ros_env(fresh_domain())
+    res = subprocess.run([sys.executable, "-m", "fednpg_agent_node.node", "--ros-args", "-p", "rho:=-1.0"],
+                         env=env, capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2 and "rho must be a positive finite number" in res.stderr
+    assert "Traceback" not in res.stderr
+    res = subprocess.run([sys.executable, "-m", "fednpg_server_node.node", "--ros-args", "-p",
+                          f"run_dir:={tmp_path}"], env=env, capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2 and "no checkpoint" in res.stderr and "Traceback" not in res.stderr
+
+
