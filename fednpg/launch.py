@@ -75,7 +75,8 @@ class Federation:
         self.shm_before = _shm_files()
 
     def start(self, name: str, module: str, params: Path | None = None, args: list[str] | None = None) -> None:
-        cmd = [sys.executable, "-m", module, *(args or [])]
+        """Start ``python -m module`` (or a script, if ``module`` ends in .py) as ``name``."""
+        cmd = [sys.executable, *([module] if module.endswith(".py") else ["-m", module]), *(args or [])]
         if params is not None:
             cmd += ["--ros-args", "--params-file", str(params)]
         log = open(self.out / "logs" / f"{name}.log", "w")

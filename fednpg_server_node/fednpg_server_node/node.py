@@ -110,6 +110,8 @@ class ServerNode(Node):
             return
         if self.server.offer(env) is not None:
             self._publish_status()
+        elif self.server.phase_complete():
+            self._tick()  # close the phase now, not at the next timer tick
 
     # ---- the round loop --------------------------------------------------------------
     def _ready(self) -> bool:
@@ -135,6 +137,7 @@ class ServerNode(Node):
             row = self.recorder.record(out, self.server)
             self.progress.show(row)
             self._publish_status()
+            self._tick()  # open the next round now, not at the next timer tick
         else:
             self._broadcast(out)
 
