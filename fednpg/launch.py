@@ -72,7 +72,6 @@ class Federation:
         self.out, self.env = out, env
         self.procs: dict[str, subprocess.Popen] = {}
         (out / "logs").mkdir(parents=True, exist_ok=True)
-        self.shm_before = _shm_files()
 
     def start(self, name: str, module: str, params: Path | None = None, args: list[str] | None = None) -> None:
         """Start ``python -m module`` (or a script, if ``module`` ends in .py) as ``name``."""
@@ -101,12 +100,13 @@ class Federation:
                 p.wait()
 
     def clean_shm(self) -> list[str]:
-        """Remove Fast DDS shared-memory files this run created and left (after a SIGKILL).
+        """Remove Fast DDS shared-memory files that no live process uses any more.
 
+        Processes that die by SIGKILL leave them behind (a clean exit unlinks its own).
         A file still mapped or open by a live process (another federation, say) is kept.
         """
         removed, busy = [], shm_in_use()
-        for name in sorted(_shm_files() - self.shm_before - busy):
+        for name in sorted(_shm_files() - busy):
             if name.startswith(("fastrtps_", "fast_datasharing", "sem.fastrtps_")):
                 try:
                     os.unlink(f"/dev/shm/{name}")
