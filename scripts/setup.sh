@@ -19,5 +19,10 @@ fi
 # torch first and pinned: anything looser pulls a multi-GB CUDA build from PyPI.
 "$VENV/bin/python" -m pip install -q "torch==2.13.0"
 "$VENV/bin/python" -m pip install -q -e ".[ros,test]"
+# From the repository root, `import msgs_adapter` would find the ROS package directory
+# msgs_adapter/ as a namespace package before the editable finder runs. Real path entries
+# for the three package directories make the regular packages win wherever you stand.
+site=$("$VENV/bin/python" -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')
+printf '%s\n' "$PWD/fednpg_agent_node" "$PWD/fednpg_server_node" "$PWD/msgs_adapter" > "$site/fednpg_ros_packages.pth"
 echo "$want" > "$stamp"
 echo "setup: $VENV ready" >&2
