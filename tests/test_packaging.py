@@ -5,20 +5,23 @@ from __future__ import annotations
 import os
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+# the venv's colcon, even when the venv is not activated (CI calls .venv/bin/python)
+COLCON = shutil.which("colcon", path=os.path.dirname(sys.executable)) or shutil.which("colcon")
 PACKAGES = {"fednpg_agent_node": ["fednpg_agent", "fednpg_init"], "fednpg_server_node": ["fednpg_server"],
             "msgs_adapter": ["fednpg_recorder"]}
 
 
-@pytest.mark.skipif(shutil.which("colcon") is None, reason="colcon not installed (pip install colcon-common-extensions)")
+@pytest.mark.skipif(COLCON is None, reason="colcon not installed (pip install colcon-common-extensions)")
 def test_colcon_build_installs_node_executables(tmp_path):
     for pkg in PACKAGES:
         shutil.copytree(ROOT / pkg, tmp_path / "src" / pkg, ignore=shutil.ignore_patterns("__pycache__"))
-    res = subprocess.run(["colcon", "build", "--base-paths", "src"], cwd=tmp_path, capture_output=True, text=True,
+    res = subprocess.run([COLCON, "build", "--base-paths", "src"], cwd=tmp_path, capture_output=True, text=True,
                          timeout=300)
     assert res.returncode == 0, res.stdout + res.stderr
     assert "3 packages finished" in res.stdout
