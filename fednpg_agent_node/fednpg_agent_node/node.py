@@ -15,8 +15,6 @@ from msgs_adapter.dds_env import apply_large_message_profile
 apply_large_message_profile()  # before rclpy loads the RMW: large-message Fast DDS profile
 
 import rclpy  # noqa: E402
-from rclpy.exceptions import InvalidParameterTypeException  # noqa: E402
-from rclpy.executors import ExternalShutdownException  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from std_msgs.msg import Float64MultiArray, String  # noqa: E402
 
@@ -24,6 +22,7 @@ from msgs_adapter import qos  # noqa: E402
 from msgs_adapter.checks import ConfigError  # noqa: E402
 from msgs_adapter.codec import from_msg, to_msg  # noqa: E402
 from msgs_adapter.envelope import EnvelopeError  # noqa: E402
+from msgs_adapter.node_main import run_node  # noqa: E402
 
 from .agent import FedAgent, limit_threads  # noqa: E402
 from .config import AgentConfig, task_defaults  # noqa: E402
@@ -66,6 +65,9 @@ class AgentNode(Node):
             values[name] = self.get_parameter(name).value
         return AgentConfig(**values)
 
+    def close(self) -> None:
+        self.pub.wait_for_all_acked(rclpy.duration.Duration(seconds=10))
+
     def _on_global(self, msg: Float64MultiArray) -> None:
         try:
             env = from_msg(msg)
@@ -89,23 +91,7 @@ class AgentNode(Node):
 
 def main(argv: list[str] | None = None) -> int:
     limit_threads(1)
-    rclpy.init(args=argv if argv is not None else sys.argv)
-    code, node = 0, None
-    try:
-        node = AgentNode()
-        while rclpy.ok() and not node.done:
-            rclpy.spin_once(node, timeout_sec=0.5)
-        node.pub.wait_for_all_acked(rclpy.duration.Duration(seconds=10))
-    except (ConfigError, InvalidParameterTypeException) as err:
-        print(f"fednpg_agent: error: {err}", file=sys.stderr)
-        code = 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        code = 130
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+    return run_node(AgentNode, "fednpg_agent", argv, poll_s=0.5)
 
 
 if __name__ == "__main__":

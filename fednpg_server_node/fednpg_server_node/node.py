@@ -16,8 +16,7 @@ from msgs_adapter.dds_env import apply_large_message_profile
 apply_large_message_profile()  # before rclpy loads the RMW: large-message Fast DDS profile
 
 import rclpy  # noqa: E402
-from rclpy.exceptions import InvalidParameterTypeException, ParameterUninitializedException  # noqa: E402
-from rclpy.executors import ExternalShutdownException  # noqa: E402
+from rclpy.exceptions import ParameterUninitializedException  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from std_msgs.msg import Float64MultiArray, String  # noqa: E402
@@ -26,6 +25,7 @@ from msgs_adapter import qos  # noqa: E402
 from msgs_adapter.checks import ConfigError  # noqa: E402
 from msgs_adapter.codec import from_msg, to_msg  # noqa: E402
 from msgs_adapter.envelope import EnvelopeError, make  # noqa: E402
+from msgs_adapter.node_main import run_node  # noqa: E402
 
 from . import checkpoint  # noqa: E402
 from .config import ServerConfig  # noqa: E402
@@ -63,7 +63,7 @@ class ServerNode(Node):
         self.registered: dict[int, str] = {}
         self.deadline = 0.0
         self.t_start = time.monotonic()
-        self.finished = False
+        self.done = False
         self.create_timer(0.02, self._tick)
 
     def _params(self) -> dict:
@@ -120,7 +120,7 @@ class ServerNode(Node):
         return (everyone or late) and self.pub.get_subscription_count() >= len(self.registered)
 
     def _tick(self) -> None:
-        if self.finished:
+        if self.done:
             return
         if not self.server.round_open:
             if self.server.state.round >= self.iterations:
@@ -158,27 +158,11 @@ class ServerNode(Node):
         self.pub.wait_for_all_acked(rclpy.duration.Duration(seconds=10))
         self.recorder.close()
         self.get_logger().info(f"finished {st.round} rounds; rejected {dict(st.rejected) or 'nothing'}")
-        self.finished = True
+        self.done = True
 
 
 def main(argv: list[str] | None = None) -> int:
-    rclpy.init(args=argv if argv is not None else sys.argv)
-    code = 0
-    node = None
-    try:
-        node = ServerNode()
-        while rclpy.ok() and not node.finished:
-            rclpy.spin_once(node, timeout_sec=0.1)
-    except (ConfigError, checkpoint.CheckpointError, InvalidParameterTypeException) as err:
-        print(f"fednpg_server: error: {err}", file=sys.stderr)
-        code = 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        code = 130
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+    return run_node(ServerNode, "fednpg_server", argv, errors=(checkpoint.CheckpointError,))
 
 
 if __name__ == "__main__":

@@ -1,0 +1,39 @@
+"""The life cycle every fednpg node shares: init, spin until done, one-line errors, clean exit.
+
+A node class sets ``self.done = True`` when its work is over; ``close()``, if it has
+one, runs after a normal finish (e.g. to wait until its last samples are acknowledged).
+Exit codes: 0 done, 2 bad configuration (one line on stderr), 130 Ctrl-C / shutdown.
+"""
+from __future__ import annotations
+
+import sys
+from typing import Callable
+
+import rclpy
+from rclpy.exceptions import InvalidParameterTypeException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+
+from .checks import ConfigError
+
+
+def run_node(make_node: Callable[[], Node], prog: str, argv: list[str] | None = None,
+             errors: tuple[type[BaseException], ...] = (), poll_s: float = 0.1) -> int:
+    rclpy.init(args=argv if argv is not None else sys.argv)
+    code, node = 0, None
+    try:
+        node = make_node()
+        while rclpy.ok() and not node.done:
+            rclpy.spin_once(node, timeout_sec=poll_s)
+        if hasattr(node, "close"):
+            node.close()
+    except (ConfigError, InvalidParameterTypeException, *errors) as err:
+        print(f"{prog}: error: {err}", file=sys.stderr)
+        code = 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        code = 130
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
