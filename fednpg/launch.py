@@ -148,7 +148,6 @@ def _signal_group(p: subprocess.Popen, sig: int) -> None:
 
 def prepare(cfg: RunConfig, out: Path) -> None:
     """config.yaml and the round-0 server checkpoint (theta^0 is the policy's seeded init)."""
-    out.mkdir(parents=True, exist_ok=True)
     write_config(out, cfg)
     write_initial_checkpoint(checkpoint.path_for(out / "checkpoints", 0), cfg.env, cfg.agent.hidden, cfg.seed,
                              cfg.server, list(range(cfg.agents)), checkpoint_meta(cfg))

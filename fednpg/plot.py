@@ -12,6 +12,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from msgs_adapter.checks import ConfigError  # noqa: E402
+
 from .runs import read_config  # noqa: E402
 
 
@@ -20,7 +22,7 @@ def read_metrics(run: Path) -> dict[str, np.ndarray]:
     with open(run / "metrics.csv") as f:
         rows = list(csv.DictReader(f))
     if not rows:
-        raise ValueError(f"{run}/metrics.csv has no rounds yet")
+        raise ConfigError(f"{run}/metrics.csv has no rounds yet")
     cols = {}
     for key in rows[0]:
         try:
@@ -67,6 +69,9 @@ def _filled(ret: np.ndarray) -> np.ndarray:
 
 
 def plot_runs(runs: list[Path], out: Path | None = None) -> list[Path]:
+    for run in runs:
+        if not (run / "metrics.csv").is_file() or not (run / "config.yaml").is_file():
+            raise ConfigError(f"{run} is not a run directory (it needs metrics.csv and config.yaml)")
     out = out or runs[0] / "plots"
     out.mkdir(parents=True, exist_ok=True)
     groups = group_runs(runs)

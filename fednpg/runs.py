@@ -6,10 +6,16 @@ from pathlib import Path
 
 import yaml
 
+from msgs_adapter.checks import ConfigError
+
 from .config import RunConfig, from_dict, versions
 
 
 def write_config(out: Path, cfg: RunConfig, extra: dict | None = None) -> None:
+    """Create the run directory with its config.yaml; refuse to overwrite an earlier run."""
+    if (out / "metrics.csv").exists():
+        raise ConfigError(f"{out} already holds a run (metrics.csv): choose another --out or remove it")
+    out.mkdir(parents=True, exist_ok=True)
     doc = {"settings": cfg.to_dict(), "versions": versions(), **(extra or {})}
     (out / "config.yaml").write_text(yaml.safe_dump(doc, sort_keys=False))
 

@@ -46,7 +46,6 @@ def simulate(cfg: RunConfig, out: str | Path, progress: bool = True) -> list[Rou
     limit_threads(1)
     agents, server = build(cfg)
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     write_config(out, cfg)
     rec = RunRecorder(out, cfg.keep_checkpoints, checkpoint_meta(cfg))
     bar = Progress(cfg.iterations) if progress else None

@@ -98,3 +98,19 @@ def test_bad_yaml_config(tmp_path, capsys):
     cfg.write_text("agents: [1, 2\n")
     assert main(["simulate", "--config", str(cfg), "--out", str(tmp_path / "x")]) == 2
     assert "cannot read config" in capsys.readouterr().err
+
+
+def test_plot_of_a_non_run_is_one_line_error(tmp_path, capsys):
+    assert main(["plot", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "is not a run directory" in err and len(err.strip().splitlines()) == 1
+
+
+def test_existing_run_is_not_overwritten(tmp_path, capsys):
+    argv = ["simulate", "--agents", "1", "--iterations", "1", "--steps", "50", "--hidden", "4", "--quiet",
+            "--out", str(tmp_path / "r")]
+    assert main(argv) == 0
+    before = (tmp_path / "r" / "metrics.csv").read_text()
+    assert main(argv) == 2
+    assert "already holds a run" in capsys.readouterr().err
+    assert (tmp_path / "r" / "metrics.csv").read_text() == before
