@@ -101,8 +101,9 @@ class FedAgent:
         return self._local_step(msg.round, msg.rows[0], msg.rows[1])
 
     def _local_step(self, rnd: int, theta: np.ndarray, y: np.ndarray) -> Envelope:
-        cfg, t0 = self.cfg, time.perf_counter()
+        cfg = self.cfg
         kl = self.problem.kl_to(theta) if self.problem is not None else None
+        t0 = time.perf_counter()
         batch = self.sampler.sample(theta, cfg.steps)
         t1 = time.perf_counter()
         values = self.critic.values(np.vstack([batch.obs, batch.final_obs, batch.last_obs[None]]))
