@@ -1,4 +1,4 @@
-"""The ``fednpg`` command: simulate, run (ROS 2), plot."""
+"""The ``fednpg`` command: simulate, run (ROS 2), plot, audit and replay traffic logs."""
 from __future__ import annotations
 
 import argparse
@@ -10,6 +10,7 @@ import yaml
 
 from msgs_adapter.checks import ConfigError
 from msgs_adapter.envelope import EnvelopeError
+from msgs_adapter.mcap_io import LogError
 
 from .config import RunConfig, from_dict, load_yaml
 
@@ -85,6 +86,16 @@ def cmd_plot(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_audit(args: argparse.Namespace) -> int:
+    from .audit import main as audit_main
+    return audit_main(args.logs, as_json=args.json, plot_to=args.plot)
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from .replay import main as replay_main
+    return replay_main(args.log, args.config, args.atol)
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="fednpg", description="Federated NPG (FedNPG-ADMM) for robot fleets")
     sub = p.add_subparsers(dest="command", required=True)
@@ -103,6 +114,16 @@ def parser() -> argparse.ArgumentParser:
     pl.add_argument("runs", nargs="+", help="run directories (runs sharing a config are one curve)")
     pl.add_argument("--out", help="directory for the PNGs (default: first run's plots/)")
     pl.set_defaults(func=cmd_plot)
+    au = sub.add_parser("audit", help="bytes per round and agent in MCAP traffic logs, against theory")
+    au.add_argument("logs", nargs="+", help="traffic.mcap files or run directories (split parts are read too)")
+    au.add_argument("--json", action="store_true", help="machine-readable output")
+    au.add_argument("--plot", metavar="OUT.png", help="overhead figure: uplink bytes per agent over rounds")
+    au.set_defaults(func=cmd_audit)
+    rp = sub.add_parser("replay", help="recompute the server from a traffic log and check every broadcast")
+    rp.add_argument("log", help="traffic.mcap or a run directory")
+    rp.add_argument("--config", help="the run's config.yaml (default: next to the log)")
+    rp.add_argument("--atol", type=float, default=1e-9, help="largest accepted |recorded - recomputed|")
+    rp.set_defaults(func=cmd_replay)
     return p
 
 
@@ -110,7 +131,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     try:
         return args.func(args)
-    except (ConfigError, EnvelopeError) as err:
+    except (ConfigError, EnvelopeError, LogError) as err:
         print(f"fednpg: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -1,0 +1,308 @@
+"""``fednpg replay``: recompute the server from the recorded updates, check every broadcast.
+
+The recorded agent messages are fed, round by round, to the server's own state machine
+(``FedServer``: selection checks, validation, ``aggregation``), and each recorded
+broadcast is compared with what that server would have sent. Exit status 0: every
+broadcast fits and no update is duplicated or injected; 1 otherwise.
+
+Design choices a user may want to know:
+- The arithmetic is not re-implemented: a divergence means the deployed server computed
+  something else from these updates, or the log does not hold what the server received.
+- After a divergence the replay resynchronises on the recorded broadcast, so every
+  round is checked on its own and all divergences are listed, the first one marked.
+- A round's agents are those the recorded broadcast names (``agents=``); from round 1 on
+  the replayed selection (seeded as in config.yaml) must agree with it.
+- Missing: a selected agent whose update is not in the log. On its own this is a note
+  (the server goes on without stragglers at its deadline); it fails the replay when the
+  next broadcast does not fit without that update.
+- Duplicate: a second, different update of one agent for one round and phase (a resend
+  with identical bytes, as after a quorum re-broadcast, is only a note). Injected: an
+  update the server must reject (agent not selected or unknown, wrong algo or size,
+  malformed, a kind the algorithm does not use). Both fail the replay.
+- Attribution: a divergence is blamed on the round's missing, duplicated or injected
+  updates if there are any. A finite change to one accepted update cannot be pinned on
+  one agent from the log: the broadcast depends on the updates only through their sum.
+- ``delta``, ``eta``, the algorithm and the selection seed come from config.yaml
+  (default: next to the log). admm, fednpg, fednpg-cg and fedppo are all replayed.
+"""
+from __future__ import annotations
+
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from fednpg_server_node.config import ServerConfig
+from fednpg_server_node.server import UPLINK_KIND, FedServer, RoundResult, ServerState
+from msgs_adapter.envelope import AGENT_KINDS, Envelope, EnvelopeError, parse_label
+from msgs_adapter.mcap_io import LogError, cdr_layout, read_log, series
+
+from .config import from_dict
+
+VECTOR_TYPE = "std_msgs/msg/Float64MultiArray"
+
+
+@dataclass
+class Problem:
+    round: int
+    what: str                 # divergence | missing | duplicate | injected | incomplete | note
+    detail: str
+    agent: int | None = None
+    fatal: bool = True
+
+    def __str__(self) -> str:
+        who = f" agent {self.agent}" if self.agent is not None else ""
+        return f"round {self.round}{who}: {self.what}: {self.detail}"
+
+
+@dataclass
+class Upd:
+    """An agent message of the log: its envelope, or why it does not decode."""
+    env: Envelope | None
+    agent: int | None
+    kind: str
+    error: str = ""
+
+
+@dataclass
+class Report:
+    rounds: int = 0
+    updates: int = 0
+    broadcasts: int = 0
+    max_error: float = 0.0
+    problems: list[Problem] = field(default_factory=list)
+
+    @property
+    def passed(self) -> bool:
+        return not any(p.fatal for p in self.problems)
+
+    def first_divergence(self) -> Problem | None:
+        return next((p for p in self.problems if p.what == "divergence"), None)
+
+
+def load_server_config(log: str | Path, config: str | Path | None) -> tuple[ServerConfig, list[int]]:
+    """ServerConfig and agent ids from a run's config.yaml (or a flat settings file)."""
+    path = Path(config) if config else series(log)[0].parent / "config.yaml"
+    try:
+        doc = yaml.safe_load(path.read_text()) or {}
+    except (OSError, yaml.YAMLError) as err:
+        hint = "" if config else " (pass --config)"
+        raise LogError(f"cannot read config {path}: {getattr(err, 'strerror', None) or err}{hint}") from None
+    run = from_dict(doc.get("settings", doc) if isinstance(doc, dict) else {})
+    return run.server, list(range(run.agents))
+
+
+class Replayer:
+    def __init__(self, cfg: ServerConfig, agent_ids: list[int], atol: float = 1e-9):
+        self.cfg, self.agent_ids, self.atol = cfg, agent_ids, atol
+        self.server: FedServer | None = None
+        self.report = Report()
+        self.suspects: dict[int, list[Problem]] = defaultdict(list)   # round -> its anomalies
+        self.closed: int | None = None       # last round replayed to its result
+
+    def problem(self, p: Problem) -> None:
+        self.report.problems.append(p)
+        if p.what in ("missing", "duplicate", "injected"):
+            self.suspects[p.round].append(p)
+
+    # ---- one round --------------------------------------------------------------------
+    def replay_round(self, k: int, broadcasts: list[Envelope], updates: list[Upd]) -> None:
+        globals_k = [b for b in broadcasts if b.kind == "global"]
+        if not globals_k:
+            if updates:
+                self.problem(Problem(k, "incomplete", "no global broadcast of this round in the log"))
+            return
+        first = globals_k[0]
+        if self.server is None:
+            rng = np.random.default_rng(self.cfg.seed)
+            state = ServerState(first.rows[0].copy(), first.rows[1].copy(), k - 1, rng.bit_generator.state)
+            self.server = FedServer(self.cfg, self.agent_ids, state)
+        elif self.closed != k - 1:
+            self.problem(Problem(k, "incomplete", f"round {k - 1} was not replayed, nothing to compare with"))
+        else:
+            for g in globals_k:
+                self._compare(k - 1, g, [self.server.state.theta, self.server.state.y],
+                              f"theta^{k - 1}, y^{k - 1} (broadcast with round={k})")
+        self.report.broadcasts += len(globals_k)
+        st = self.server.state
+        st.theta, st.y, st.round = first.rows[0].copy(), first.rows[1].copy(), k - 1  # resync
+        if first.extra.get("done") == "1":
+            self.closed = None
+            return
+        self.server.open_round()
+        self._check_selection(k, first)
+        self._phases(k, broadcasts, updates)
+
+    def _check_selection(self, k: int, g: Envelope) -> None:
+        assert self.server is not None
+        try:
+            named = sorted(int(a) for a in g.extra.get("agents", "").split(",") if a)
+        except ValueError:
+            named = []
+        if named and named != self.server.selected:
+            if k == 1:
+                self.problem(Problem(k, "divergence", f"broadcast selects agents {named}, the seeded "
+                                                      f"selection is {self.server.selected}"))
+            self.server.selected = named
+
+    def _phases(self, k: int, broadcasts: list[Envelope], updates: list[Upd]) -> None:
+        srv = self.server
+        assert srv is not None
+        phase: tuple[str, str | None] = (UPLINK_KIND[self.cfg.algo], None)
+        used: set[int] = set()
+        while True:
+            self._offer(k, [(i, u) for i, u in enumerate(updates) if (u.kind, _it(u)) == phase], used)
+            for a in srv.missing():
+                self.problem(Problem(k, "missing", f"selected, but no {phase[0]} of it is in the log", a,
+                                     fatal=False))
+            out = srv.close_phase()
+            if out is None:
+                self.problem(Problem(k, "incomplete", f"quorum of {self.cfg.min_agents} not met by the logged updates"))
+                self.closed = None
+                break
+            if isinstance(out, RoundResult):
+                self.closed = k
+                break
+            it = out.extra.get("it")
+            recorded = [b for b in broadcasts if b.kind == "cgvec" and b.extra.get("it") == it]
+            if not recorded:
+                self.problem(Problem(k, "incomplete", f"cgvec it={it} is not in the log"))
+            for b in recorded:
+                self._compare(k, b, [out.rows[0]], f"cgvec it={it}")
+            self.report.broadcasts += len(recorded)
+            phase = ("fvp", it)
+        for i, u in enumerate(updates):
+            if i not in used:
+                self.problem(Problem(k, "injected", f"{u.kind} it={_it(u)} is no phase of this "
+                                                    f"{self.cfg.algo} round", u.agent))
+
+    def _offer(self, k: int, items: list[tuple[int, Upd]], used: set[int]) -> None:
+        srv = self.server
+        assert srv is not None
+        for i, u in items:
+            used.add(i)
+            self.report.updates += 1
+            if u.env is None:
+                self.problem(Problem(k, "injected", f"malformed {u.kind}: {u.error}", u.agent))
+                continue
+            first = srv.received.get(u.env.agent)
+            reason = srv.offer(u.env)
+            if reason is None:
+                continue
+            if reason.startswith("duplicate"):
+                if first is not None and np.array_equal(first.rows, u.env.rows):
+                    self.problem(Problem(k, "note", "identical resend of its update", u.agent, fatal=False))
+                else:
+                    self.problem(Problem(k, "duplicate", "a second, different update (the first one counts)",
+                                         u.agent))
+            else:
+                self.problem(Problem(k, "injected", reason, u.agent))
+
+    def _compare(self, k: int, recorded: Envelope, expected: list[np.ndarray], what: str) -> None:
+        """Round ``k`` is the one whose updates produced ``recorded``."""
+        if recorded.rows.shape != (len(expected), expected[0].size):
+            err = float("inf")
+        else:
+            err = max(float(np.max(np.abs(r - e))) for r, e in zip(recorded.rows, expected))
+        self.report.max_error = max(self.report.max_error, err)
+        if err <= self.atol:
+            return
+        cause = self.suspects.get(k, [])
+        if cause:
+            blame = "cause: " + "; ".join(f"{p.what} update of agent {p.agent} in round {p.round}" for p in cause)
+            agent = cause[0].agent
+        else:
+            agent = None
+            blame = ("not attributable to one agent: the updates enter the broadcast only through their sum"
+                     if recorded.kind == "global" else "the CG iterates of this round differ")
+        self.problem(Problem(k, "divergence", f"recorded {what} differ from the recompute by "
+                                              f"max |error| {err:.3g} (atol {self.atol:g}); {blame}", agent))
+
+
+def _it(u: Upd) -> str | None:
+    return u.env.extra.get("it") if u.env is not None else None
+
+
+def _decode(raw: bytes) -> Envelope:
+    from msgs_adapter.codec import from_cdr  # rclpy's deserializer: a few ms per Humanoid message
+    return from_cdr(raw)
+
+
+def replay(log: str | Path, cfg: ServerConfig, agent_ids: list[int], atol: float = 1e-9) -> Report:
+    """Replay a (possibly split) log; rounds are handled once the log has moved two rounds on,
+    so memory holds about three rounds of messages, whatever the run's length."""
+    rp = Replayer(cfg, agent_ids, atol)
+    pending_b: dict[int, list[Envelope]] = defaultdict(list)
+    pending_u: dict[int, list[Upd]] = defaultdict(list)
+    done_upto = 0
+    truncated: list[str] = []
+    seen_fednpg = False
+
+    def flush(upto: int) -> None:
+        nonlocal done_upto
+        for k in sorted(set(pending_b) | set(pending_u)):
+            if k > upto:
+                break
+            rp.replay_round(k, pending_b.pop(k, []), pending_u.pop(k, []))
+            rp.report.rounds += rp.closed == k
+            done_upto = max(done_upto, k)
+
+    for rec in read_log(log, truncated):
+        if rec.type != VECTOR_TYPE:
+            continue
+        try:
+            meta = parse_label(cdr_layout(rec.data).dims[0][0])
+            kind, k = meta["kind"], int(meta["round"])
+            agent = int(meta["agent"]) if meta.get("agent", "").isdigit() else None
+        except (ValueError, IndexError, EnvelopeError):
+            rp.problem(Problem(0, "injected", f"undecodable message on {rec.topic}"))
+            continue
+        seen_fednpg = True
+        if k <= done_upto:
+            if kind in AGENT_KINDS:
+                rp.problem(Problem(k, "note", f"{kind} logged after the round was closed (late)", agent, fatal=False))
+            continue
+        try:
+            env, error = _decode(rec.data), ""
+        except EnvelopeError as err:
+            env, error = None, str(err)
+        if kind in AGENT_KINDS:
+            pending_u[k].append(Upd(env, agent, kind, error))
+        elif env is not None:
+            pending_b[k].append(env)
+            if kind == "global":
+                flush(k - 2)
+        else:
+            rp.problem(Problem(k, "injected", f"malformed {kind} broadcast: {error}"))
+    if not seen_fednpg:
+        raise LogError(f"no fednpg traffic in {log}")
+    flush(10**12)
+    if rp.closed is not None:
+        rp.problem(Problem(rp.closed, "note", "the log ends before this round's result was broadcast",
+                           fatal=False))
+    for path in truncated:
+        rp.problem(Problem(done_upto, "note", f"{path} is truncated (recorder killed?)", fatal=False))
+    return rp.report
+
+
+def summary(report: Report) -> str:
+    lines = [str(p) for p in report.problems]
+    first = report.first_divergence()
+    exact = "bit-identical" if report.max_error == 0 else f"max |error| {report.max_error:.3g}"
+    if report.passed:
+        lines.append(f"replay: PASS: {report.rounds} rounds, {report.updates} updates, {report.broadcasts} "
+                     f"broadcasts fit the recompute ({exact})")
+    else:
+        head = f"first divergence: {first}" if first else \
+            f"{sum(p.fatal for p in report.problems)} problem(s), the first: {next(p for p in report.problems if p.fatal)}"
+        lines.append(f"replay: FAIL: {head}")
+    return "\n".join(lines)
+
+
+def main(log: str, config: str | None = None, atol: float = 1e-9) -> int:
+    cfg, agents = load_server_config(log, config)
+    report = replay(log, cfg, agents, atol)
+    print(summary(report))
+    return 0 if report.passed else 1

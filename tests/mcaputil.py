@@ -1,0 +1,133 @@
+"""Helpers for the MCAP tests: synthetic federation logs, log rewriting, independent counts."""
+from __future__ import annotations
+
+from collections import Counter
+from pathlib import Path
+from typing import Callable, Iterable
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+pytest.importorskip("rclpy", reason="needs ROS 2 (pip install 'ros-jazzy-rclpy[fastrtps]')")
+
+from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
+from std_msgs.msg import Float64MultiArray  # noqa: E402
+
+from fednpg.config import from_dict  # noqa: E402
+from fednpg.runs import write_config  # noqa: E402
+from fednpg_server_node.server import FedServer, RoundResult  # noqa: E402
+from msgs_adapter.codec import to_msg  # noqa: E402
+from msgs_adapter.envelope import Envelope, make  # noqa: E402
+from msgs_adapter.mcap_io import SplitWriter, Topic, type_hash  # noqa: E402
+
+VEC = "std_msgs/msg/Float64MultiArray"
+QOS = "- history: unknown\n  depth: 0\n  reliability: reliable\n  durability: volatile\n"
+
+
+def vec_topic(name: str) -> Topic:
+    return Topic(name, VEC, QOS, type_hash(VEC))
+
+
+def cdr(env: Envelope) -> bytes:
+    return serialize_message(to_msg(env))
+
+
+def fake_reply(algo: str, b: Envelope, agent: int, rng: np.random.Generator, h: np.ndarray) -> Envelope:
+    """What a well-behaved agent would answer, with made-up but valid numbers."""
+    d, rnd = b.d, b.round
+    if b.kind == "cgvec":
+        return make("fvp", algo, rnd, h @ b.rows[0], agent=agent, it=b.extra["it"])
+    g = rng.standard_normal(d)
+    if algo == "admm":
+        return make("update", algo, rnd, [np.linalg.solve(h, g), g], agent=agent, eps=1, ret="1.0", steps=10)
+    if algo == "fednpg":
+        return make("hessian", algo, rnd, [g[None, :], h], agent=agent)
+    if algo == "fednpg-cg":
+        return make("grad", algo, rnd, g, agent=agent)
+    return make("delta", algo, rnd, 0.01 * g, agent=agent)
+
+
+def synthetic_run(out: Path, algo: str = "admm", rounds: int = 3, agents: int = 3, d: int = 8,
+                  seed: int = 0, drop: frozenset = frozenset(), **settings) -> Path:
+    """A run directory with config.yaml and a traffic.mcap made by a real FedServer and
+    fake agents, in the order a recorder would see it. Agents in ``drop`` (round, agent)
+    do not answer that round: the server goes on without them."""
+    cfg = from_dict({"algo": algo, "agents": agents, "iterations": rounds, "seed": seed, "cg_iters": 4, **settings})
+    out.mkdir(parents=True, exist_ok=True)
+    write_config(out, cfg)
+    rng = np.random.default_rng(seed)
+    hs = []
+    for _ in range(agents):
+        a = rng.standard_normal((d, d))
+        hs.append(a @ a.T + d * np.eye(d))
+    srv = FedServer.fresh(cfg.server, list(range(agents)), rng.standard_normal(d))
+    w = SplitWriter(out / "traffic.mcap")
+    t = [1_000]
+
+    def put(topic: str, env: Envelope) -> None:
+        t[0] += 1_000
+        w.write(vec_topic(topic), cdr(env), t[0], t[0] - 10)
+
+    for _ in range(rounds):
+        b = srv.open_round()
+        while True:
+            put("/fednpg/global", b)
+            for a in srv.selected if b.kind == "global" else sorted(srv.first):
+                if (b.round, a) in drop:
+                    continue
+                reply = fake_reply(algo, b, a, rng, hs[a])
+                put(f"/robot_{a}/fednpg/agent_{a}/update", reply)
+                srv.offer(reply)
+            out_ = srv.close_phase()
+            if isinstance(out_, RoundResult):
+                break
+            b = out_
+    st = srv.state
+    put("/fednpg/global", make("global", algo, st.round + 1, [st.theta, st.y],
+                                    agents=",".join(map(str, range(agents))), done=1))
+    w.close()
+    return out / "traffic.mcap"
+
+
+def rewrite(src: Path, dst: Path, edit: Callable[[list[tuple]], Iterable[tuple]]) -> Path:
+    """Copy an MCAP file through ``edit`` on its (topic, type, log_time, publish_time, data) list."""
+    with open(src, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        meta = {c.topic: c.metadata for c in summary.channels.values()}
+        msgs = [(c.topic, s.name, m.log_time, m.publish_time, m.data) for s, c, m in
+                reader.iter_messages(log_time_order=False)]
+    w = SplitWriter(dst)
+    for topic, typ, lt, pt, data in edit(msgs):
+        md = meta.get(topic, {"offered_qos_profiles": QOS, "topic_type_hash": type_hash(typ)})
+        w.write(Topic(topic, typ, md["offered_qos_profiles"], md["topic_type_hash"]), data, lt, pt)
+    w.close()
+    return dst
+
+
+def decode(data: bytes) -> Float64MultiArray:
+    return deserialize_message(data, Float64MultiArray)
+
+
+def label_of(data: bytes) -> dict[str, str]:
+    words = decode(data).layout.dim[0].label.split()[1:]
+    return dict(w.split("=", 1) for w in words)
+
+
+def independent_count(path: Path) -> tuple[Counter, Counter, Counter]:
+    """Per (round, agent): float64 count and CDR bytes of uplink messages; per round: downlink
+    bytes. With the mcap reader and rclpy's deserializer, nothing of the code under test."""
+    floats, wire, down = Counter(), Counter(), Counter()
+    with open(path, "rb") as f:
+        for schema, channel, m in make_reader(f).iter_messages():
+            if schema.name != VEC:
+                continue
+            msg, meta = decode(m.data), label_of(m.data)
+            if "agent" in meta:
+                key = (int(meta["round"]), int(meta["agent"]))
+                floats[key] += len(msg.data)
+                wire[key] += len(m.data)
+            else:
+                down[int(meta["round"])] += len(m.data)
+    return floats, wire, down

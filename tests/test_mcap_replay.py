@@ -1,0 +1,175 @@
+"""Replay and audit on synthetic logs: a real FedServer with fake agents, every algorithm,
+and tampered copies. Fast; the recorded ROS federation is in test_mcap_ros.py."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mcaputil import cdr, label_of, rewrite, synthetic_run  # noqa: I001  (skips without rclpy)
+
+from fednpg.audit import audit
+from fednpg.replay import load_server_config, replay, summary
+from msgs_adapter.codec import from_cdr
+from msgs_adapter.envelope import make
+
+D = 8
+
+
+def run_replay(log):
+    cfg, agents = load_server_config(log, None)
+    return replay(log, cfg, agents)
+
+
+def updates(msgs, rnd=None, agent=None):
+    """Indices of the agent messages of a round (and agent) in a message list."""
+    out = []
+    for i, (topic, typ, *_rest, data) in enumerate(msgs):
+        meta = label_of(data)
+        if "agent" in meta and (rnd is None or int(meta["round"]) == rnd) and \
+                (agent is None or int(meta["agent"]) == agent):
+            out.append(i)
+    return out
+
+
+@pytest.mark.parametrize("algo", ["admm", "fedppo", "fednpg", "fednpg-cg"])
+def test_replay_passes_and_audit_meets_theory(tmp_path, algo):
+    log = synthetic_run(tmp_path / algo, algo, rounds=3, d=D)
+    report = run_replay(log)
+    assert report.passed, summary(report)
+    assert report.rounds == 3 and report.max_error == 0.0
+    a = audit(log)
+    assert a.algo == algo and a.d == D
+    for k in (1, 2, 3):
+        r = a.rounds[k]
+        assert sorted(r.agents) == [0, 1, 2]
+        assert all(b.payload == a.theory(r) for b in r.agents.values()), (k, r)
+    if algo == "fednpg-cg":
+        assert all(a.rounds[k].cg_iterations > 0 for k in (1, 2, 3))
+
+
+def test_partial_selection_is_replayed_from_the_seed(tmp_path):
+    log = synthetic_run(tmp_path / "r", "admm", rounds=4, agents=5, fraction=0.4, d=D)
+    report = run_replay(log)
+    assert report.passed, summary(report)
+    assert report.updates == 4 * 2
+
+
+def tamper(tmp_path, log, edit):
+    bad = tmp_path / "bad" / "traffic.mcap"
+    bad.parent.mkdir(exist_ok=True)
+    (bad.parent / "config.yaml").write_text((log.parent / "config.yaml").read_text())
+    return rewrite(log, bad, edit)
+
+
+def test_altered_payload_fails_at_that_round(tmp_path):
+    log = synthetic_run(tmp_path / "r", "admm", rounds=3, d=D)
+
+    def edit(msgs):
+        i = updates(msgs, rnd=2, agent=1)[0]
+        env = from_cdr(msgs[i][-1])
+        msgs[i] = (*msgs[i][:-1], cdr(make("update", "admm", 2, [env.rows[0] * 1.5, env.rows[1]], agent=1,
+                                           **env.extra)))
+        return msgs
+
+    report = run_replay(tamper(tmp_path, log, edit))
+    assert not report.passed
+    first = report.first_divergence()
+    assert first.round == 2 and "not attributable" in first.detail
+    assert "round 2: divergence: recorded theta^2, y^2 (broadcast with round=3)" in summary(report)
+
+
+def test_non_finite_payload_is_named(tmp_path):
+    log = synthetic_run(tmp_path / "r", "admm", rounds=3, d=D)
+
+    def edit(msgs):
+        i = updates(msgs, rnd=2, agent=1)[0]
+        data = bytearray(msgs[i][-1])
+        data[-8:] = np.float64(np.nan).tobytes()
+        msgs[i] = (*msgs[i][:-1], bytes(data))
+        return msgs
+
+    report = run_replay(tamper(tmp_path, log, edit))
+    assert not report.passed
+    injected = [p for p in report.problems if p.what == "injected"]
+    assert [(p.round, p.agent) for p in injected] == [(2, 1)] and "non-finite" in injected[0].detail
+    assert report.first_divergence().agent == 1
+
+
+def test_deleted_update_is_named(tmp_path):
+    log = synthetic_run(tmp_path / "r", "admm", rounds=3, d=D)
+    report = run_replay(tamper(tmp_path, log, lambda m: [x for i, x in enumerate(m)
+                                                         if i not in updates(m, rnd=2, agent=0)]))
+    assert not report.passed
+    first = report.first_divergence()
+    assert (first.round, first.agent) == (2, 0) and "missing update of agent 0 in round 2" in first.detail
+
+
+def test_genuine_dropout_passes_with_a_note(tmp_path):
+    log = synthetic_run(tmp_path / "r", "admm", rounds=3, d=D, drop=frozenset({(2, 0)}))
+    report = run_replay(log)
+    assert report.passed, summary(report)
+    assert [(p.round, p.agent, p.what) for p in report.problems] == [(2, 0, "missing")]
+
+
+@pytest.mark.parametrize("where", ["after", "before"])
+def test_injected_duplicate_is_named(tmp_path, where):
+    """A second, different update of agent 2 in round 2, logged after or before the real one."""
+    log = synthetic_run(tmp_path / "r", "admm", rounds=3, d=D)
+
+    def edit(msgs):
+        i = updates(msgs, rnd=2, agent=2)[0]
+        fake = cdr(make("update", "admm", 2, [np.ones(D), np.ones(D)], agent=2))
+        msgs.insert(i + (where == "after"), (*msgs[i][:-1], fake))
+        return msgs
+
+    report = run_replay(tamper(tmp_path, log, edit))
+    assert not report.passed
+    dup = [p for p in report.problems if p.what == "duplicate"]
+    assert [(p.round, p.agent) for p in dup] == [(2, 2)]
+    if where == "before":  # the fake one was taken: the next broadcast no longer fits
+        assert (report.first_divergence().round, report.first_divergence().agent) == (2, 2)
+
+
+def test_update_from_unselected_agent_is_injected(tmp_path):
+    log = synthetic_run(tmp_path / "r", "admm", rounds=2, agents=4, fraction=0.5, d=D)
+    selected = {int(a) for a in from_cdr(next(d for t, *_r, d in _messages(log) if t == "/fednpg/global")
+                                         ).extra["agents"].split(",")}
+    outsider = min(set(range(4)) - selected)
+
+    def edit(msgs):
+        msgs.insert(updates(msgs, rnd=1)[0], ("/rogue/fednpg/agent_x/update", msgs[0][1], 5, 5,
+                                             cdr(make("update", "admm", 1, [np.ones(D), np.ones(D)], agent=outsider))))
+        return msgs
+
+    report = run_replay(tamper(tmp_path, log, edit))
+    assert not report.passed
+    assert [(p.round, p.agent, p.what) for p in report.problems if p.fatal] == [(1, outsider, "injected")]
+    assert "not selected" in str(report.problems[0])
+
+
+def test_identical_resend_passes(tmp_path):
+    log = synthetic_run(tmp_path / "r", "admm", rounds=2, d=D)
+
+    def edit(msgs):
+        i = updates(msgs, rnd=1, agent=1)[0]
+        msgs.insert(i + 1, msgs[i])
+        return msgs
+
+    report = run_replay(tamper(tmp_path, log, edit))
+    assert report.passed, summary(report)
+    assert any(p.what == "note" and "resend" in p.detail for p in report.problems)
+
+
+def test_wrong_config_diverges(tmp_path):
+    """A replay with another delta must fail: the check is not vacuous."""
+    log = synthetic_run(tmp_path / "r", "admm", rounds=2, d=D)
+    cfg, agents = load_server_config(log, None)
+    cfg.delta *= 2
+    assert not replay(log, cfg, agents).passed
+
+
+def _messages(log):
+    from mcap.reader import make_reader
+    with open(log, "rb") as f:
+        return [(c.topic, s.name, m.log_time, m.publish_time, m.data)
+                for s, c, m in make_reader(f).iter_messages(log_time_order=False)]
