@@ -47,7 +47,7 @@ class AgentNode(Node):
                                  self._on_global, qos.large_vectors())
         self.register.publish(String(data=json.dumps({
             "agent": agent_id, "d": self.agent.d, "update_topic": self.pub.topic_name,
-            "metrics_topic": self.metrics.topic_name})))
+            "metrics_topic": self.metrics.topic_name, "node": self.get_fully_qualified_name()})))
         self.done = False
         self.get_logger().info(f"agent {agent_id}: {self.agent.cfg.env_id} {self.agent.cfg.algo} d={self.agent.d}, "
                                f"publishing on {self.pub.topic_name}")

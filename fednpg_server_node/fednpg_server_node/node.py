@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import sys
 import time
+from collections import Counter
 from pathlib import Path
 
 from msgs_adapter.dds_env import apply_large_message_profile
@@ -61,6 +62,7 @@ class ServerNode(Node):
         self.status = self.create_publisher(String, qos.STATUS_TOPIC, qos.registration())
         self.create_subscription(String, qos.REGISTER_TOPIC, self._on_register, qos.registration())
         self.registered: dict[int, str] = {}
+        self.agent_nodes: dict[int, str] = {}  # fully qualified node name, when the agent gave it
         self.deadline = 0.0
         self.t_start = time.monotonic()
         self.done = False
@@ -98,6 +100,7 @@ class ServerNode(Node):
                                                 f"server has agents {self.server.agent_ids}, d={self.server.d}")
             return
         self.registered[agent] = topic
+        self.agent_nodes[agent] = str(info.get("node", ""))
         self.create_subscription(Float64MultiArray, topic, self._on_update, qos.large_vectors())
         self.get_logger().info(f"agent {agent} registered ({topic}); {len(self.registered)}/{len(self.server.agent_ids)}")
 
@@ -117,7 +120,17 @@ class ServerNode(Node):
     def _ready(self) -> bool:
         everyone = len(self.registered) == len(self.server.agent_ids)
         late = time.monotonic() - self.t_start > self.start_timeout and len(self.registered) >= self.cfg.min_agents
-        return (everyone or late) and self.pub.get_subscription_count() >= len(self.registered)
+        return (everyone or late) and self._agents_listening()
+
+    def _agents_listening(self) -> bool:
+        """Every registered agent's node subscribes to the global topic (a recorder or a
+        monitor subscribing too must not make a missing agent look present)."""
+        if self.pub.get_subscription_count() < len(self.registered):
+            return False
+        subs = Counter(f"{i.node_namespace.rstrip('/')}/{i.node_name}"
+                       for i in self.get_subscriptions_info_by_topic(self.pub.topic_name))
+        wanted = Counter(n for n in self.agent_nodes.values() if n)
+        return all(subs[n] >= k for n, k in wanted.items())
 
     def _tick(self) -> None:
         if self.done:
