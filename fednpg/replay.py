@@ -20,8 +20,10 @@ Design choices a user may want to know:
   update the server must reject (agent not selected or unknown, wrong algo or size,
   malformed, a kind the algorithm does not use). Both fail the replay.
 - Attribution: a divergence is blamed on the round's missing, duplicated or injected
-  updates if there are any. A finite change to one accepted update cannot be pinned on
-  one agent from the log: the broadcast depends on the updates only through their sum.
+  updates if there are any. Every message carries the CRC-32 of its payload in its label
+  (``crc=``), so a payload altered in the log fails that check and is named with its
+  sender. Only an alteration that also rewrites the label's crc stays unattributable:
+  the broadcast depends on the updates only through their sum.
 - ``delta``, ``eta``, the algorithm and the selection seed come from config.yaml
   (default: next to the log). admm, fednpg, fednpg-cg and fedppo are all replayed.
 """

@@ -92,7 +92,7 @@ def _injected(msgs):
     return msgs[:i] + [("/rogue/fednpg/agent_1/update", *msgs[i][1:-1], fake)] + msgs[i:]
 
 
-@pytest.mark.parametrize("edit,what,agent", [(_altered, "divergence", None),
+@pytest.mark.parametrize("edit,what,agent", [(_altered, "injected", 1),
                                              (lambda m: _altered(m, finite=False), "injected", 1),
                                              (_deleted, "divergence", 1), (_injected, "duplicate", 1)],
                          ids=["altered", "altered-non-finite", "deleted", "injected"])
@@ -104,7 +104,7 @@ def test_tampered_copy_fails_and_names_round(recorded, tmp_path, capsys, edit, w
     assert first_fatal.startswith("round 3" + (f" agent {agent}" if agent is not None else "") + f": {what}:"), out
     assert "replay: FAIL" in out.splitlines()[-1]
     if edit is _altered:
-        assert "not attributable" in out  # a finite change enters y^3 only through the mean
+        assert "checksum" in out  # the label's crc= names the altered update's sender
 
 
 def test_recorded_file_validates_and_decodes(recorded):

@@ -21,7 +21,7 @@ from rclpy.serialization import serialize_message  # noqa: E402
 from std_msgs.msg import Float64MultiArray  # noqa: E402
 
 from msgs_adapter.codec import from_cdr, from_msg, to_msg  # noqa: E402
-from msgs_adapter.envelope import Envelope, EnvelopeError, make  # noqa: E402
+from msgs_adapter.envelope import Envelope, EnvelopeError, checksum, make  # noqa: E402
 
 pytestmark = pytest.mark.ros
 
@@ -38,7 +38,7 @@ def test_admm_update_round_trip_keeps_rows_and_label():
     msg = to_msg(env)
     back = from_msg(msg)
     assert (back.kind, back.algo, back.round, back.agent, back.d) == ("update", "admm", 17, 3, 50)
-    assert back.extra == {"eps": "4", "ret": "-12.5"}
+    assert back.extra == {"eps": "4", "ret": "-12.5", "crc": checksum(back.rows)}
     assert back.label() == env.label()
     assert back.rows.shape == (2, 50)
     assert np.array_equal(back.rows, env.rows)
@@ -70,7 +70,7 @@ def test_hessian_round_trip_d5():
 def test_global_round_trip_without_agent():
     env = make("global", "admm", 0, [rng.standard_normal(30), np.zeros(30)], agents="0,2")
     back = from_msg(to_msg(env))
-    assert back.agent is None and back.extra == {"agents": "0,2"}
+    assert back.agent is None and back.extra == {"agents": "0,2", "crc": checksum(back.rows)}
     assert np.array_equal(back.rows, env.rows)
 
 
@@ -198,3 +198,10 @@ def test_large_conversion_is_a_memcpy_not_a_python_loop():
     assert np.array_equal(back.rows, env.rows)
     print(f"to_msg {best_to * 1e3:.1f} ms, from_msg {best_from * 1e3:.1f} ms")
     assert best_to < 0.05 and best_from < 0.05
+
+
+def test_payload_altered_after_sending_fails_its_checksum():
+    msg = to_msg(make("update", "admm", 3, [np.ones(8), np.ones(8)], agent=2))
+    msg.data[3] = 1.5
+    with pytest.raises(EnvelopeError, match="does not match its checksum"):
+        from_msg(msg)

@@ -8,6 +8,7 @@ speak (and validate) exactly the same protocol. The label travels in
 """
 from __future__ import annotations
 
+import zlib
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -120,15 +121,26 @@ def build(label: str, data: np.ndarray, shape: tuple[int, ...] | None = None) ->
     if not np.isfinite(flat).all():
         bad = int(np.count_nonzero(~np.isfinite(flat)))
         raise EnvelopeError(f"payload has {bad} non-finite value(s)")
+    if "crc" in meta and meta["crc"] != checksum(flat):
+        raise EnvelopeError(f"payload does not match its checksum crc={meta['crc']} (altered after it was sent)")
     return Envelope(kind, algo, rnd, d, flat.reshape(n_rows, d), agent, meta)
+
+
+def checksum(data: np.ndarray) -> str:
+    """CRC-32 of the float64 payload: makes a payload altered in a log attributable to its sender."""
+    return f"{zlib.crc32(memoryview(np.ascontiguousarray(data, dtype=np.float64)).cast('B')):08x}"
 
 
 def make(kind: str, algo: str, rnd: int, rows: np.ndarray | list[np.ndarray],
          agent: int | None = None, **extra: str) -> Envelope:
-    """Build an outgoing Envelope from vectors (checked the same way as incoming ones)."""
+    """Build an outgoing Envelope from vectors (checked the same way as incoming ones).
+
+    Every message carries ``crc=`` (CRC-32 of its payload) in its label.
+    """
     arr = np.ascontiguousarray(np.vstack(rows) if isinstance(rows, list) else rows, dtype=np.float64)
     if arr.ndim == 1:
         arr = arr[None, :]
     d = arr.shape[1]
-    env = Envelope(kind, algo, int(rnd), int(d), arr, agent, {k: str(v) for k, v in extra.items()})
+    env = Envelope(kind, algo, int(rnd), int(d), arr, agent,
+                   {**{k: str(v) for k, v in extra.items()}, "crc": checksum(arr)})
     return build(env.label(), arr, arr.shape)
