@@ -1,0 +1,608 @@
+"""Run the paper's experiments (the YAML files next to this script) on a budget, resumably.
+
+    python scripts/experiments/run.py SET [--budget cpu|paper] [--jobs 2] [--out runs/experiments]
+                                          [--only EXPERIMENT] [--seeds 0,1] [--dry-run]
+                                          [--iterations-override N] [--set KEY=VALUE]
+
+SET is ``all``, an experiment (``table2_swimmer``) or a group (``table2``: the experiments whose
+name starts with ``table2_``). Each run is one ``fednpg simulate`` subprocess into
+``OUT/BUDGET/EXPERIMENT/RUN``, RUN naming its grid values and seed. Why it works the way it does:
+
+- Resume: a run whose metrics.csv holds the planned number of rounds is skipped; one that
+  stopped partway is removed and restarted (the simulator never overwrites a run). A run
+  directory whose config.yaml differs from the plan is an error, never silently deleted.
+  Overrides (``--iterations-override``, ``--set``) go to their own budget directory
+  (``cpu-iterations2``), so a smoke run can never be mistaken for a real one.
+- A configuration listed by several experiments (Table 2's N = 8 ADMM run is also Figure 3's
+  and the 100% agent-selection run) runs once, under the first such experiment by name; the
+  others get a symlink to it.
+- Runs are started longest first (by the cost model below), two at a time by default: on a
+  2-core machine one run per core, each with one torch/BLAS thread.
+- When the last run of an experiment ends, its plots (``fednpg.plot.plot_runs``) and
+  ``summary.md`` / ``summary.json`` are written: per configuration, the final reward (per seed
+  the mean of ``mean_return`` over the last 10% of rounds, then mean +- std over seeds) beside
+  the paper's figure where there is one.
+
+Experiment file keys: ``name`` (= file stem), ``description`` (what was cut), ``base`` (flat
+``fednpg.config`` settings), ``grid`` (a mapping of setting: list of values, crossed; or a list
+of such mappings, whose products are concatenated, as scikit-learn's ParameterGrid), optional
+``plot_by`` (a grid key: one extra plot per value), ``budgets`` (``paper`` and ``cpu``, each
+``seeds`` plus settings over ``base``) and optional ``paper`` (``source``, ``claim``, ``values``:
+``{<settings>..., mean, std}``).
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import fcntl
+import heapq
+import io
+import itertools
+import json
+import math
+import os
+import shutil
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, NoReturn
+
+import numpy as np
+import yaml
+
+from fednpg.cli import _key_value
+from fednpg.config import ALL_KEYS, RunConfig, from_dict, load_yaml
+from fednpg.plot import plot_runs, read_metrics
+from fednpg.runs import read_config
+from msgs_adapter.checks import ConfigError
+
+EXPERIMENTS_DIR = Path(__file__).resolve().parent
+BUDGETS = ("paper", "cpu")
+EXPERIMENT_KEYS = {"name", "description", "base", "grid", "plot_by", "budgets", "paper"}
+PAPER_KEYS = {"source", "claim", "values"}
+
+# Cost model: seconds per agent per round on one core at the task's reference T (the paper's),
+# measured on this machine (2 cores, idle otherwise) with the settings these files use:
+# fednpg-cg on Swimmer/Hopper runs CG to tolerance (about 40 / 65 iterations, measured 1.6x an
+# ADMM round), on Humanoid 10 iterations (as ADMM's local CG). FedPPO's 10 local epochs cost
+# about 2x (measured on Swimmer, assumed on Humanoid). A round costs participants x that.
+COST_S: dict[str, tuple[int, dict[str, float]]] = {
+    "Swimmer": (2048, {"admm": 0.25, "fednpg-cg": 0.40, "fedppo": 0.50}),
+    "Hopper": (1024, {"admm": 0.21, "fednpg-cg": 0.36}),
+    "Humanoid": (512, {"admm": 5.0, "fednpg-cg": 5.0, "fedppo": 10.0}),
+}
+STARTUP_S = 3.0  # importing torch, gymnasium and MuJoCo and building the agents, per run
+FINAL_SHARE = 0.1  # final reward: mean over the last 10% of rounds
+
+
+@dataclass
+class Experiment:
+    name: str
+    description: str
+    base: dict[str, Any]
+    points: list[dict[str, Any]]      # the expanded grid, in file order
+    budgets: dict[str, dict[str, Any]]
+    plot_by: str | None = None
+    paper: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def group(self) -> str:
+        return self.name.split("_")[0]
+
+
+@dataclass
+class Run:
+    name: str                         # grid values and seed, e.g. agents=4_algo=admm_seed=0
+    point: dict[str, Any]             # grid values (no seed)
+    cfg: RunConfig
+    path: Path                        # where it runs: under the first experiment listing it
+    entry: Path                       # this experiment's entry: ``path`` itself or a symlink to it
+
+    @property
+    def shared(self) -> bool:
+        return self.entry != self.path
+
+
+# ---- experiment files -----------------------------------------------------------------------
+def _mapping(value: Any, what: str) -> dict[str, Any]:
+    if not isinstance(value, dict):
+        raise ConfigError(f"{what} must be a mapping, got {type(value).__name__}")
+    return value
+
+
+def expand_grid(grid: Any, where: str) -> list[dict[str, Any]]:
+    """The grid's points: each mapping crossed, a list of mappings concatenated; no repeats."""
+    grids = grid if isinstance(grid, list) else [grid]
+    points: list[dict[str, Any]] = []
+    for g in grids:
+        g = _mapping(g, f"{where}: grid")
+        if not g or not all(isinstance(v, list) and v for v in g.values()):
+            raise ConfigError(f"{where}: grid must map each setting to a non-empty list of values")
+        points += [dict(zip(g, combo)) for combo in itertools.product(*g.values())]
+    names = [point_name(p) for p in points]
+    repeated = sorted({n for n in names if names.count(n) > 1})
+    if repeated:
+        raise ConfigError(f"{where}: grid lists {repeated[0]} twice")
+    return points
+
+
+def _slug(value: Any) -> str:
+    return "x".join(map(str, value)) if isinstance(value, (list, tuple)) else str(value)
+
+
+def point_name(point: dict[str, Any], seed: int | None = None) -> str:
+    parts = [f"{k}={_slug(v)}" for k, v in point.items()] + ([f"seed={seed}"] if seed is not None else [])
+    return "_".join(parts) or "default"
+
+
+def load_experiment(path: Path) -> Experiment:
+    """Read and check one experiment file; the settings themselves are checked by ``plan``."""
+    where = path.name
+    doc = load_yaml(path)
+    unknown = sorted(set(doc) - EXPERIMENT_KEYS)
+    if unknown:
+        raise ConfigError(f"{where}: unknown key(s) {', '.join(unknown)} (known: {', '.join(sorted(EXPERIMENT_KEYS))})")
+    if doc.get("name") != path.stem:
+        raise ConfigError(f"{where}: name must be the file's stem {path.stem!r}, got {doc.get('name')!r}")
+    budgets = _mapping(doc.get("budgets"), f"{where}: budgets")
+    if sorted(budgets) != sorted(BUDGETS):
+        raise ConfigError(f"{where}: budgets must be exactly {', '.join(BUDGETS)}, got {', '.join(map(str, budgets))}")
+    for b, spec in budgets.items():
+        seeds = _mapping(spec, f"{where}: budget {b}").get("seeds")
+        if not isinstance(seeds, list) or not seeds or not all(type(s) is int and s >= 0 for s in seeds):
+            raise ConfigError(f"{where}: budget {b} needs seeds: a list of non-negative integers")
+    points = expand_grid(doc.get("grid"), where)
+    plot_by = doc.get("plot_by")
+    if plot_by is not None and not any(plot_by in p for p in points):
+        raise ConfigError(f"{where}: plot_by {plot_by!r} is not a grid key")
+    paper = _mapping(doc.get("paper", {}), f"{where}: paper")
+    if set(paper) - PAPER_KEYS:
+        raise ConfigError(f"{where}: paper takes {', '.join(sorted(PAPER_KEYS))}")
+    for v in paper.get("values", []):
+        if not isinstance(v, dict) or not {"mean", "std"} <= set(v) or set(v) - {"mean", "std"} - ALL_KEYS:
+            raise ConfigError(f"{where}: paper values are mappings of settings plus mean and std, got {v!r}")
+    base = _mapping(doc.get("base", {}), f"{where}: base")
+    return Experiment(path.stem, str(doc.get("description", "")).strip(), base, points, budgets, plot_by, paper)
+
+
+def load_experiments(directory: Path = EXPERIMENTS_DIR) -> list[Experiment]:
+    """Every ``*.yaml`` in ``directory``, sorted by name (the order that decides run ownership)."""
+    files = sorted(directory.glob("*.yaml"))
+    if not files:
+        raise ConfigError(f"no experiment files (*.yaml) in {directory}")
+    return [load_experiment(f) for f in files]
+
+
+def select(experiments: list[Experiment], set_name: str, only: list[str] | None = None) -> list[Experiment]:
+    """SET (all, a group such as table2, or an experiment) narrowed to ``only``."""
+    chosen = [e for e in experiments if set_name in ("all", e.name, e.group)]
+    if not chosen:
+        known = sorted({"all"} | {e.group for e in experiments} | {e.name for e in experiments})
+        raise ConfigError(f"unknown experiment set {set_name!r} (known: {', '.join(known)})")
+    if only:
+        missing = sorted(set(only) - {e.name for e in chosen})
+        if missing:
+            raise ConfigError(f"--only {missing[0]} is not in set {set_name!r} ({', '.join(e.name for e in chosen)})")
+        chosen = [e for e in chosen if e.name in only]
+    return chosen
+
+
+# ---- planning ---------------------------------------------------------------------------------
+def budget_dir(budget: str, overrides: dict[str, Any]) -> str:
+    """``cpu``, or ``cpu-iterations2-steps64`` when settings are overridden from the command line."""
+    return "-".join([budget] + [f"{k}{_slug(v)}" for k, v in sorted(overrides.items())])
+
+
+def expand(exp: Experiment, budget: str, overrides: dict[str, Any]) -> list[tuple[str, dict[str, Any], RunConfig]]:
+    """(run name, grid point, validated RunConfig) for every grid point x seed of one budget."""
+    spec = dict(exp.budgets[budget])
+    seeds = spec.pop("seeds")
+    out = []
+    for point in exp.points:
+        clash = sorted(set(point) & set(spec))
+        if clash:
+            raise ConfigError(f"{exp.name}.yaml: budget {budget} sets {clash[0]}, which the grid varies")
+        for seed in seeds:
+            name = point_name(point, seed)
+            values = {**exp.base, **spec, **point, **overrides, "seed": seed, "name": name}
+            try:
+                out.append((name, point, from_dict(values)))
+            except (ConfigError, TypeError) as err:
+                raise ConfigError(f"{exp.name}.yaml ({budget}, {name}): {err}") from None
+    return out
+
+
+def identity(cfg: RunConfig) -> str:
+    """Everything that determines a run's result: its settings but the name."""
+    d = cfg.to_dict()
+    d.pop("name")
+    return json.dumps(d, sort_keys=True)
+
+
+def plan(experiments: list[Experiment], budget: str, overrides: dict[str, Any], out: Path) -> dict[str, list[Run]]:
+    """Every experiment's runs; a configuration listed twice runs once, in the first experiment's directory."""
+    root = out / budget_dir(budget, overrides)
+    owner: dict[str, Path] = {}
+    runs: dict[str, list[Run]] = {}
+    for exp in experiments:
+        runs[exp.name] = []
+        for name, point, cfg in expand(exp, budget, overrides):
+            entry = root / exp.name / name
+            path = owner.setdefault(identity(cfg), entry)
+            runs[exp.name].append(Run(name, point, cfg, path, entry))
+    return runs
+
+
+# ---- cost ----------------------------------------------------------------------------------------
+def estimate_s(cfg: RunConfig) -> float:
+    """Single-core seconds of one run under the cost model ``COST_S`` (scaled linearly in T)."""
+    family = cfg.env.split("-")[0]
+    try:
+        t_ref, per_algo = COST_S[family]
+        per_agent = per_algo[cfg.algo]
+    except KeyError:
+        raise ConfigError(f"no measured cost for {cfg.algo} on {cfg.env}: add it to COST_S in run.py") from None
+    return STARTUP_S + cfg.iterations * cfg.server.selected_count(cfg.agents) * per_agent * cfg.agent.steps / t_ref
+
+
+def makespan_s(costs: list[float], jobs: int) -> float:
+    """Wall time of running ``costs`` longest first on ``jobs`` slots (how ``execute`` schedules)."""
+    lanes = [0.0] * jobs
+    for c in sorted(costs, reverse=True):
+        heapq.heapreplace(lanes, lanes[0] + c)
+    return max(lanes)
+
+
+def unique_runs(runs: dict[str, list[Run]], names: list[str]) -> list[Run]:
+    """The runs of the named experiments, each shared configuration once (as its owner's run)."""
+    seen: dict[Path, Run] = {}
+    for name in names:
+        for r in runs[name]:
+            seen.setdefault(r.path, r)
+    return list(seen.values())
+
+
+def clock(s: float) -> str:
+    s = int(round(s))
+    return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}"
+
+
+# ---- state of a run directory ---------------------------------------------------------------------
+def rounds_done(path: Path) -> int:
+    """Complete rows of metrics.csv (a run killed mid-write leaves a partial last line)."""
+    try:
+        text = (path / "metrics.csv").read_text()
+    except FileNotFoundError:
+        return 0
+    rows = list(csv.reader(io.StringIO(text[:text.rfind("\n") + 1])))
+    return sum(1 for row in rows[1:] if len(row) == len(rows[0]))
+
+
+def is_complete(run: Run) -> bool:
+    """True if the run directory holds this very run in full; raises if it holds a different one."""
+    if not (run.path / "config.yaml").is_file():
+        return False
+    try:
+        recorded = identity(read_config(run.path))
+    except (ConfigError, OSError, KeyError, TypeError, yaml.YAMLError):
+        return False  # config.yaml half-written: a run that died at its start
+    if recorded != identity(run.cfg):
+        raise ConfigError(f"{run.path} holds a run with other settings than planned: remove it or choose another --out")
+    return rounds_done(run.path) >= run.cfg.iterations
+
+
+def command(run: Run, cfile: Path) -> list[str]:
+    return [sys.executable, "-m", "fednpg.cli", "simulate", "--config", str(cfile), "--out", str(run.path)]
+
+
+def config_file(run: Run) -> Path:
+    return run.path.parent / "configs" / f"{run.path.name}.yaml"
+
+
+def log_file(run: Run) -> Path:
+    return run.path.parent / "logs" / f"{run.path.name}.log"
+
+
+def link_entries(runs: list[Run]) -> None:
+    """Give each experiment a directory entry for every run it lists (symlinks for shared ones)."""
+    for r in runs:
+        if not r.shared:
+            continue
+        target = os.path.relpath(r.path, r.entry.parent)
+        if r.entry.is_symlink():
+            if os.readlink(r.entry) == target:
+                continue
+            r.entry.unlink()
+        elif r.entry.exists():
+            raise ConfigError(f"{r.entry} should be a link to {r.path} (a shared run): move it away")
+        r.entry.parent.mkdir(parents=True, exist_ok=True)
+        r.entry.symlink_to(target, target_is_directory=True)
+
+
+# ---- execution --------------------------------------------------------------------------------------
+@dataclass
+class Progress:
+    """Runs done / total, elapsed and time left, the estimate scaled by how the finished runs went."""
+    total: int
+    jobs: int
+    done: int = 0
+    t0: float = field(default_factory=time.monotonic)
+    est_done: float = 0.0
+    real_done: float = 0.0
+
+    def finished(self, what: str, remaining_est: float) -> str:
+        """The progress line for one more finished run."""
+        self.done += 1
+        speed = self.real_done / self.est_done if self.est_done else 1.0
+        left = remaining_est * speed / self.jobs
+        return (f"[{self.done:>3}/{self.total}] {what} | elapsed {clock(time.monotonic() - self.t0)}, "
+                f"left ~{clock(left)}")
+
+
+def execute(todo: list[Run], jobs: int, root: Path, on_finished: Callable[[Run], None]) -> list[Run]:
+    """Run ``todo`` ``jobs`` at a time, longest first; ``on_finished(run)`` after each; the failed ones returned."""
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    queue = sorted(todo, key=lambda r: estimate_s(r.cfg), reverse=True)
+    running: dict[subprocess.Popen, tuple[Run, float]] = {}
+    progress = Progress(len(todo), jobs)
+    failed: list[Run] = []
+    try:
+        while queue or running:
+            while queue and len(running) < jobs:
+                run = queue.pop(0)
+                if run.path.exists():
+                    shutil.rmtree(run.path)  # stopped partway: the simulator starts from round 1
+                cfile, log = config_file(run), log_file(run)
+                cfile.parent.mkdir(parents=True, exist_ok=True)
+                log.parent.mkdir(parents=True, exist_ok=True)
+                cfile.write_text(yaml.safe_dump(run.cfg.to_dict(), sort_keys=False))
+                with open(log, "w") as f:
+                    proc = subprocess.Popen(command(run, cfile), stdout=f, stderr=subprocess.STDOUT,
+                                            stdin=subprocess.DEVNULL, env=env)
+                running[proc] = (run, time.monotonic())
+            time.sleep(0.5)
+            for proc in [p for p in running if p.poll() is not None]:
+                run, started = running.pop(proc)
+                took, est = time.monotonic() - started, estimate_s(run.cfg)
+                ok = proc.returncode == 0 and rounds_done(run.path) >= run.cfg.iterations
+                if ok:
+                    progress.est_done += est
+                    progress.real_done += took
+                else:
+                    failed.append(run)
+                remaining = sum(estimate_s(r.cfg) for r in queue) + sum(
+                    max(estimate_s(r.cfg) - (time.monotonic() - t), 0.0) for r, t in running.values())
+                status = f"done in {clock(took)} (est. {clock(est)})" if ok else \
+                    f"FAILED (exit {proc.returncode}), see {log_file(run)}"
+                print(progress.finished(f"{run.path.relative_to(root)} {status}", remaining), flush=True)
+                on_finished(run)
+    except KeyboardInterrupt:
+        for proc in running:
+            proc.terminate()
+        for proc in running:
+            proc.wait()
+        raise
+    return failed
+
+
+# ---- summary -----------------------------------------------------------------------------------------
+def final_reward(metrics: dict[str, np.ndarray]) -> float:
+    """Mean of ``mean_return`` over the last 10% of rounds (rounds without a finished episode skipped)."""
+    ret = metrics["mean_return"]
+    tail = ret[-max(1, round(FINAL_SHARE * len(ret))):]
+    return float(np.nanmean(tail)) if np.isfinite(tail).any() else math.nan
+
+
+def paper_value(exp: Experiment, cfg: RunConfig) -> dict[str, float] | None:
+    settings = cfg.to_dict()
+    for v in exp.paper.get("values", []):
+        if all(settings.get(k) == x for k, x in v.items() if k not in ("mean", "std")):
+            return {"mean": v["mean"], "std": v["std"]}
+    return None
+
+
+def _pm(mean: float | None, std: float | None) -> str:
+    if mean is None:
+        return "n/a"
+    digits = 0 if abs(mean) >= 1000 else 1
+    return f"{mean:.{digits}f}" + (f" ± {std:.{digits}f}" if std is not None else "")
+
+
+def summarize(exp: Experiment, runs: list[Run], budget: str, exp_dir: Path) -> dict[str, Any]:
+    """Plots and summary.md / summary.json of one experiment over its complete runs.
+
+    ``budget`` is the budget directory's name, so a smoke run's summary says it was overridden.
+    """
+    complete = [r for r in runs if is_complete(r)]
+    configs = []
+    for point in exp.points:
+        members = [r for r in complete if r.point == point]
+        planned = [r for r in runs if r.point == point]
+        metrics = [read_metrics(r.path) for r in members]
+        finals = [final_reward(m) for m in metrics]
+        finite = [f for f in finals if math.isfinite(f)]  # NaN: no episode ended in the last rounds
+        configs.append({
+            "config": point_name(point), "settings": point,
+            "seeds": [r.cfg.seed for r in members], "seeds_planned": len(planned),
+            "iterations": sorted({len(m["round"]) for m in metrics}),
+            "final_reward_per_seed": [f if math.isfinite(f) else None for f in finals],
+            "mean": float(np.mean(finite)) if finite else None,
+            "std": float(np.std(finite, ddof=1)) if len(finite) > 1 else None,
+            "uplink_bytes_per_agent_per_round": float(np.mean([m["uplink_bytes_per_agent"].mean() for m in metrics]))
+            if metrics else None,
+            "wall_time_s_per_run": float(np.mean([m["wall_time_s"][-1] for m in metrics])) if metrics else None,
+            "paper": paper_value(exp, planned[0].cfg),
+            "runs": [str(r.entry) for r in members],
+        })
+    plots = []
+    if complete:
+        plots += plot_runs([r.entry for r in complete], exp_dir / "plots")
+        if exp.plot_by:
+            for value in dict.fromkeys(r.point.get(exp.plot_by) for r in complete):
+                subset = [r.entry for r in complete if r.point.get(exp.plot_by) == value]
+                plots += plot_runs(subset, exp_dir / "plots" / f"{exp.plot_by}={_slug(value)}")
+    summary = {"experiment": exp.name, "budget": budget, "description": exp.description, "paper": exp.paper,
+               "runs_complete": len(complete), "runs_planned": len(runs),
+               "final_reward": f"per seed the mean of mean_return over the last {FINAL_SHARE:.0%} of rounds, "
+                               "then mean and std (ddof 1) over seeds",
+               "configs": configs, "plots": [str(p.relative_to(exp_dir)) for p in plots]}
+    exp_dir.mkdir(parents=True, exist_ok=True)
+    (exp_dir / "summary.json").write_text(json.dumps(summary, indent=1, allow_nan=False))
+    (exp_dir / "summary.md").write_text(summary_md(summary))
+    return summary
+
+
+def summary_md(s: dict[str, Any]) -> str:
+    lines = [f"# {s['experiment']} ({s['budget']} budget)", "", s["description"], "",
+             f"Runs complete: {s['runs_complete']} of {s['runs_planned']}. Final reward: {s['final_reward']}.", ""]
+    if s["paper"].get("source"):
+        claim = f" Claim: {s['paper']['claim']}" if s["paper"].get("claim") else ""
+        lines += [f"Paper: {s['paper']['source']}.{claim}", ""]
+    lines += ["| config | final reward | seeds | iterations | paper | uplink B / agent / round | wall s / run |",
+              "|---|---|---|---|---|---|---|"]
+    for c in s["configs"]:
+        paper = _pm(c["paper"]["mean"], c["paper"]["std"]) if c["paper"] else "-"
+        seeds = f"{len(c['seeds'])}" + (f" of {c['seeds_planned']}" if len(c["seeds"]) < c["seeds_planned"] else "")
+        iters = "/".join(map(str, c["iterations"])) or "not yet run"
+        up, wall = (f"{x:,.0f}" if x is not None else "-"
+                    for x in (c["uplink_bytes_per_agent_per_round"], c["wall_time_s_per_run"]))
+        lines.append(f"| {c['config']} | {_pm(c['mean'], c['std'])} | {seeds} | {iters} | {paper} | {up} | {wall} |")
+    lines += [""] + [f"![{p}]({p})" for p in s["plots"]]
+    return "\n".join(lines) + "\n"
+
+
+# ---- command line --------------------------------------------------------------------------------------
+class OneLineParser(argparse.ArgumentParser):
+    """argparse whose usage errors are one line (exit 2), as every other bad input here."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def add_override_options(p: argparse.ArgumentParser) -> None:
+    """--iterations-override and --set: settings forced on every run (smoke runs)."""
+    p.add_argument("--iterations-override", type=int, metavar="N", help="run N rounds instead (smoke runs)")
+    p.add_argument("--set", dest="overrides", type=_key_value, action="append", default=[], metavar="KEY=VALUE",
+                   help="override a setting in every run (smoke runs), repeatable")
+
+
+def overrides_of(args: argparse.Namespace) -> dict[str, Any]:
+    out = dict(args.overrides)
+    if args.iterations_override is not None:
+        out["iterations"] = args.iterations_override
+    return out
+
+
+def _seed_list(text: str) -> list[int]:
+    try:
+        seeds = [int(x) for x in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"seeds look like 0,1,2, got {text!r}") from None
+    if any(s < 0 for s in seeds):
+        raise argparse.ArgumentTypeError(f"seeds are non-negative, got {text!r}")
+    return seeds
+
+
+def parser() -> argparse.ArgumentParser:
+    p = OneLineParser(prog="run.py", description="Run the paper's experiments on a budget; resumes where it stopped.")
+    p.add_argument("set", metavar="SET", help="all, a group (table2, fig3, selection) or an experiment name")
+    p.add_argument("--budget", default="cpu", choices=BUDGETS)
+    p.add_argument("--jobs", type=int, default=2, help="runs at a time (one core each)")
+    p.add_argument("--out", default="runs/experiments", help="root of the run directories")
+    p.add_argument("--only", action="append", metavar="EXPERIMENT", help="only these experiments of SET (repeatable)")
+    p.add_argument("--seeds", type=_seed_list, metavar="0,1", help="run only these seeds of each budget (the summary "
+                   "covers every complete run)")
+    p.add_argument("--dry-run", action="store_true", help="print the plan, its commands and cost; run nothing")
+    add_override_options(p)
+    p.add_argument("--experiments", type=Path, default=EXPERIMENTS_DIR, metavar="DIR",
+                   help="directory of experiment files (default: the one run.py is in)")
+    return p
+
+
+def to_run(chosen: list[Experiment], runs: dict[str, list[Run]], seeds: list[int] | None) -> list[Run]:
+    """The chosen experiments' runs that are not complete (of ``seeds`` only, if given), each once."""
+    return [r for r in unique_runs(runs, [e.name for e in chosen])
+            if not is_complete(r) and (seeds is None or r.cfg.seed in seeds)]
+
+
+def print_plan(chosen: list[Experiment], runs: dict[str, list[Run]], todo: list[Run], jobs: int,
+               dry_run: bool) -> None:
+    """Per experiment: runs, how many are left, single-core cost; then the whole set's wall time.
+
+    A shared run is counted under the first chosen experiment listing it, so the lines add up.
+    """
+    counted: set[Path] = set()
+    for exp in chosen:
+        paths = {r.path for r in runs[exp.name]}
+        left = [r for r in todo if r.path in paths - counted]
+        counted |= paths
+        shared = sum(r.shared for r in runs[exp.name])
+        print(f"{exp.name}: {len(runs[exp.name])} runs ({shared} shared with an earlier experiment), "
+              f"{len(left)} left to run, est. {clock(sum(estimate_s(r.cfg) for r in left))} single-core")
+        if dry_run:
+            for r in left:
+                print(f"    {clock(estimate_s(r.cfg))}  {' '.join(command(r, config_file(r)))}")
+    print(f"total: {len(todo)} runs to run, est. {clock(sum(estimate_s(r.cfg) for r in todo))} single-core, "
+          f"{clock(makespan_s([estimate_s(r.cfg) for r in todo], jobs))} wall at --jobs {jobs}", flush=True)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    try:
+        if args.jobs < 1:
+            raise ConfigError(f"--jobs must be at least 1, got {args.jobs}")
+        overrides = overrides_of(args)
+        experiments = load_experiments(args.experiments)
+        chosen = select(experiments, args.set, args.only)
+        runs = plan(experiments, args.budget, overrides, Path(args.out))
+        root = Path(args.out) / budget_dir(args.budget, overrides)
+        todo = to_run(chosen, runs, args.seeds)
+        print_plan(chosen, runs, todo, args.jobs, args.dry_run)
+        if args.dry_run:
+            return 0
+        root.mkdir(parents=True, exist_ok=True)
+        with open(root / ".lock", "w") as lock:
+            try:
+                fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                raise ConfigError(f"another run.py is working in {root}") from None
+            return _run(chosen, runs, todo, args.jobs, root)
+    except ConfigError as err:
+        print(f"run.py: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("run.py: interrupted; run it again to resume", file=sys.stderr)
+        return 130
+
+
+def _run(chosen: list[Experiment], runs: dict[str, list[Run]], todo: list[Run], jobs: int, root: Path) -> int:
+    """Link shared runs, run ``todo``, summarize each experiment as its last run ends."""
+    link_entries([r for e in chosen for r in runs[e.name]])
+    pending = {e.name: {r.path for r in runs[e.name]} & {r.path for r in todo} for e in chosen}
+
+    def report(exp: Experiment) -> None:
+        s = summarize(exp, runs[exp.name], root.name, root / exp.name)
+        print(f"{exp.name}: {s['runs_complete']}/{s['runs_planned']} runs complete, "
+              f"wrote {root / exp.name / 'summary.md'}", flush=True)
+
+    def finished(run: Run) -> None:
+        for exp in chosen:
+            if run.path in pending[exp.name]:
+                pending[exp.name].discard(run.path)
+                if not pending[exp.name]:
+                    report(exp)
+
+    for exp in chosen:
+        if not pending[exp.name]:
+            report(exp)  # nothing left to run: the summary is refreshed
+    failed = execute(todo, jobs, root, finished)
+    if failed:
+        print(f"run.py: {len(failed)} run(s) failed: " + ", ".join(str(r.path) for r in failed), file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

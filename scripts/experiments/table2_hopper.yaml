@@ -1,0 +1,30 @@
+name: table2_hopper
+description: >-
+  Table 2 and Figure 2 (bottom), Hopper-v4: standard FedNPG vs FedNPG-ADMM for N = 1, 2, 4, 8
+  agents. "FedNPG" is the exact FedNPG direction by distributed CG (fednpg-cg, run to its
+  1e-10 tolerance: 55-70 iterations measured on Hopper, cap 100): with d = 18,438 the
+  explicit H_i would be 2.7 GB per agent per round, which the fednpg baseline refuses.
+  Everything else is the paper's: 128x128 MLP, T = 1024, rho = 0.1, delta = 0.01. cpu budget
+  cuts: 150 iterations instead of 2000 (Hopper is far from converged there), seeds 0-2
+  instead of 0-9.
+base:
+  env: Hopper-v4
+  keep_checkpoints: 1
+grid:
+  - {agents: [1, 2, 4, 8], algo: [admm]}
+  - {agents: [1, 2, 4, 8], algo: [fednpg-cg], cg_iters: [100]}
+plot_by: algo
+budgets:
+  paper: {iterations: 2000, seeds: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9]}
+  cpu: {iterations: 150, seeds: [0, 1, 2]}
+paper:
+  source: Table 2, final rewards (mean +- std over seeds 0-9, 2000 iterations)
+  values:
+    - {agents: 1, algo: fednpg-cg, mean: 1644, std: 396}
+    - {agents: 2, algo: fednpg-cg, mean: 2468, std: 426}
+    - {agents: 4, algo: fednpg-cg, mean: 2458, std: 171}
+    - {agents: 8, algo: fednpg-cg, mean: 2736, std: 158}
+    - {agents: 1, algo: admm, mean: 1473, std: 383}
+    - {agents: 2, algo: admm, mean: 2384, std: 371}
+    - {agents: 4, algo: admm, mean: 2507, std: 230}
+    - {agents: 8, algo: admm, mean: 2719, std: 173}

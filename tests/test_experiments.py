@@ -1,0 +1,184 @@
+"""The experiment configs (scripts/experiments/) cannot silently rot.
+
+Every file expands, in both budgets, into settings the simulator accepts; the paper budget is
+the paper's; the cpu budget fits the stated two hours by the very estimator run.py prints; and
+the smallest experiment runs end to end through run.py, resumes, and restarts a broken run.
+"""
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fednpg.config import RunConfig
+from fednpg_agent_node.config import PAPER_TASKS
+
+SCRIPTS = Path(__file__).resolve().parents[1] / "scripts" / "experiments"
+SMOKE = ["--iterations-override", "2", "--set", "steps=64", "--seeds", "0"]  # one seed: startup dominates
+CPU_WALL_LIMIT_S = 2.25 * 3600  # "about two hours" on 2 cores, two runs at a time
+
+
+def _load(script: str):
+    spec = importlib.util.spec_from_file_location(f"experiments_{Path(script).stem}", SCRIPTS / script)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses look their module up
+    spec.loader.exec_module(module)
+    return module
+
+
+xr = _load("run.py")
+EXPERIMENTS = xr.load_experiments()
+
+
+def test_every_experiment_of_the_issue_has_a_file():
+    assert {"table2_swimmer", "table2_hopper", "fig3_swimmer", "fig3_humanoid", "selection_swimmer"} <= \
+        {e.name for e in EXPERIMENTS}
+
+
+@pytest.mark.parametrize("exp", EXPERIMENTS, ids=lambda e: e.name)
+@pytest.mark.parametrize("budget", xr.BUDGETS)
+def test_expands_into_valid_run_configs(exp, budget):
+    runs = xr.expand(exp, budget, {})
+    assert len(runs) == len(exp.points) * len(exp.budgets[budget]["seeds"])
+    assert len({name for name, _, _ in runs}) == len(runs)
+    assert all(isinstance(cfg, RunConfig) for _, _, cfg in runs)
+
+
+@pytest.mark.parametrize("exp", EXPERIMENTS, ids=lambda e: e.name)
+def test_paper_budget_is_the_papers_and_cpu_cuts_are_stated(exp):
+    for _, _, cfg in xr.expand(exp, "paper", {}):
+        task = PAPER_TASKS[cfg.env.split("-")[0]]
+        assert cfg.iterations == task["iterations"]
+        assert (cfg.agent.steps, cfg.agent.hidden, cfg.agent.rho, cfg.agent.critic_lr) == \
+            (task["steps"], task["hidden"], task["rho"], task["critic_lr"])
+        assert cfg.server.delta == 0.01
+    assert exp.budgets["paper"]["seeds"] == list(range(10))
+    cpu = exp.budgets["cpu"]
+    assert f"{cpu['iterations']} iterations" in exp.description
+    assert "seed" in exp.description
+
+
+def test_paper_values_each_match_exactly_one_config():
+    for exp in EXPERIMENTS:
+        configs = [cfg for _, _, cfg in xr.expand(exp, "cpu", {}) if cfg.seed == 0]
+        for value in exp.paper.get("values", []):
+            matches = [c for c in configs if xr.paper_value(exp, c) == {"mean": value["mean"], "std": value["std"]}]
+            assert len(matches) == 1, (exp.name, value)
+
+
+def test_shared_configuration_runs_once():
+    runs = xr.plan(EXPERIMENTS, "cpu", {}, Path("out"))
+    by_name = {(e, r.name): r for e, rs in runs.items() for r in rs}
+    owner = by_name[("fig3_swimmer", "algo=admm_seed=0")]
+    assert not owner.shared
+    for key in (("table2_swimmer", "agents=8_algo=admm_seed=0"), ("selection_swimmer", "fraction=1.0_seed=0")):
+        assert by_name[key].path == owner.path and by_name[key].shared
+
+
+def test_cpu_budget_fits_two_hours_and_dry_run_prints_the_estimate(tmp_path, capsys):
+    runs = xr.plan(EXPERIMENTS, "cpu", {}, tmp_path)
+    costs = [xr.estimate_s(r.cfg) for r in xr.unique_runs(runs, list(runs))]
+    wall = xr.makespan_s(costs, 2)
+    assert 3600 < wall <= CPU_WALL_LIMIT_S
+    assert xr.main(["all", "--dry-run", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert f"total: {len(costs)} runs to run, est. {xr.clock(sum(costs))} single-core, {xr.clock(wall)} wall" in out
+    assert not any(tmp_path.iterdir())  # a dry run creates nothing
+
+
+def _smallest() -> str:
+    """The experiment cheapest to smoke-run, by the same estimator."""
+    runs = xr.plan(EXPERIMENTS, "cpu", {"iterations": 2, "steps": 64}, Path("out"))
+    return min(runs, key=lambda e: sum(xr.estimate_s(r.cfg) for r in runs[e]))
+
+
+def test_smallest_experiment_runs_resumes_and_restarts_a_broken_run(tmp_path, capsys):
+    name = _smallest()
+    argv = [name, "--out", str(tmp_path), *SMOKE]
+    assert xr.main(argv) == 0
+    root = tmp_path / "cpu-iterations2-steps64"
+    summary = json.loads((root / name / "summary.json").read_text())
+    assert summary["runs_complete"] == len(summary["configs"]) > 0
+    assert summary["runs_planned"] > summary["runs_complete"]  # the other seeds are still to run
+    assert all(c["iterations"] == [2] and c["seeds"] == [0] for c in summary["configs"])
+    assert "| config | final reward |" in (root / name / "summary.md").read_text()
+    assert (root / name / "plots" / "rewards.png").stat().st_size > 1000
+    metrics = sorted(root.glob(f"{name}/*/metrics.csv"))
+    assert len(metrics) == len(summary["configs"])
+    stamps = [m.stat().st_mtime_ns for m in metrics]
+    capsys.readouterr()
+
+    assert xr.main(argv) == 0  # resume: nothing to do
+    assert "total: 0 runs to run" in capsys.readouterr().out
+    assert [m.stat().st_mtime_ns for m in metrics] == stamps
+
+    broken = metrics[0]  # a run killed in round 2, mid-line
+    broken.write_text("\n".join(broken.read_text().split("\n")[:2]) + "\n2,0.5,12")
+    assert xr.main(argv) == 0
+    out = capsys.readouterr().out
+    assert "total: 1 runs to run" in out and "[  1/1]" in out
+    assert xr.rounds_done(broken.parent) == 2
+
+    config = broken.parent / "config.yaml"  # a directory holding some other run is never deleted
+    config.write_text(config.read_text().replace("rho: 0.1", "rho: 0.2"))
+    assert xr.main(argv) == 2
+    assert "holds a run with other settings" in capsys.readouterr().err
+
+
+def _experiment_dir(tmp_path: Path, text: str) -> Path:
+    (tmp_path / "exp").mkdir()
+    (tmp_path / "exp" / "tiny.yaml").write_text(text)
+    return tmp_path / "exp"
+
+
+GOOD = """name: tiny
+base: {env: Swimmer-v4}
+grid: {agents: [1]}
+budgets: {paper: {seeds: [0]}, cpu: {seeds: [0]}}
+"""
+
+
+@pytest.mark.parametrize("argv,text,message", [
+    (["nope"], None, "unknown experiment set 'nope'"),
+    (["all", "--budget", "gpu"], None, "invalid choice: 'gpu'"),
+    (["all", "--jobs", "0"], None, "--jobs must be at least 1"),
+    (["all", "--seeds", "0,x"], None, "seeds look like 0,1,2"),
+    (["tiny"], "name: tiny\nbase: [1", "cannot read config"),
+    (["tiny"], GOOD.replace("env: Swimmer-v4", "env: Swimmer-v4, colour: red"), "unknown setting(s): colour"),
+    (["tiny"], GOOD.replace("cpu: {seeds: [0]}", "cpu: {seeds: []}"), "budget cpu needs seeds"),
+    (["tiny"], GOOD.replace("paper: {seeds: [0]}, ", ""), "budgets must be exactly paper, cpu"),
+    (["tiny"], GOOD.replace("{agents: [1]}", "{agents: 1}"), "grid must map each setting to a non-empty list"),
+    (["tiny"], GOOD.replace("name: tiny", "name: other"), "name must be the file's stem"),
+    (["tiny"], GOOD.replace("env: Swimmer-v4", "env: Ant-v4"), "no measured cost for admm on Ant-v4"),
+])
+def test_bad_input_is_a_one_line_error(tmp_path, capsys, argv, text, message):
+    extra = ["--experiments", str(_experiment_dir(tmp_path, text))] if text is not None else []
+    try:
+        code = xr.main([*argv, *extra, "--out", str(tmp_path / "out"), "--dry-run"])
+    except SystemExit as stop:  # argparse's own errors
+        code = stop.code
+    assert code == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1, err
+
+
+def test_final_reward_is_the_mean_of_the_last_tenth():
+    ret = np.array([0.0] * 18 + [np.nan, 10.0])
+    assert xr.final_reward({"mean_return": ret}) == 10.0
+    assert math.isnan(xr.final_reward({"mean_return": np.array([np.nan, np.nan])}))
+
+
+@pytest.mark.slow
+@pytest.mark.ros
+def test_ros_spot_check_matches_the_simulator(tmp_path):
+    pytest.importorskip("rclpy", reason="needs ROS 2")
+    spot = _load("ros_spot_check.py")
+    assert spot.main(["--out", str(tmp_path), "--iterations-override", "2", "--set", "steps=1024"]) == 0
+    rep = json.loads((tmp_path / "cpu-iterations2-steps1024" / "ros_spot_check" / "spot_check.json").read_text())
+    assert rep["returns_identical"] and rep["final_theta_identical"] and rep["audit_matches_sim"]
+    assert all(r["sim_return"] is not None and r["audited_payload_bytes_per_agent"] == 77888 for r in rep["rounds"])
