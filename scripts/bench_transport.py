@@ -89,7 +89,7 @@ def run(d: int, n: int, rounds: int, record: bool, out: Path) -> dict:
     checkpoint.save(ck, FedServer.fresh(ServerConfig(), list(range(n)), np.zeros(d)).state, {"algo": "admm"})
     params = write_params(out / "server.yaml", {
         "run_dir": str(out), "checkpoint": str(ck), "agents": list(range(n)), "iterations": rounds,
-        "round_timeout_s": 120.0, "keep_checkpoints": 1})
+        "round_timeout_s": 120.0, "keep_checkpoints": 1, "extra_subscribers": int(record)})
     fed = Federation(out, ros_env(fresh_domain()))
     try:
         if record:

@@ -45,6 +45,7 @@ class ServerNode(Node):
                 raise ConfigError(f"{key} must be positive, got {p[key]}")
         self.iterations, self.timeout, self.start_timeout = p["iterations"], p["round_timeout_s"], p["start_timeout_s"]
         self.run_dir = Path(p["run_dir"])
+        self.extra_subscribers = int(p["extra_subscribers"])
         ck = Path(p["checkpoint"]) if p["checkpoint"] else checkpoint.latest(self.run_dir / "checkpoints")
         if ck is None:
             raise ConfigError("no checkpoint: set the 'checkpoint' parameter to an initial state (fednpg run writes one)")
@@ -73,7 +74,7 @@ class ServerNode(Node):
             "run_dir": "runs/ros", "checkpoint": "", "agents": Parameter.Type.INTEGER_ARRAY, "algo": "admm", "delta": 0.01,
             "eta": 1.0, "fraction": 1.0, "min_agents": 1, "cg_iters": 10, "cg_tol": 1e-10, "seed": 0,
             "iterations": 10, "keep_checkpoints": 5, "round_timeout_s": 600.0, "start_timeout_s": 300.0,
-            "global_topic": qos.GLOBAL_TOPIC,
+            "global_topic": qos.GLOBAL_TOPIC, "extra_subscribers": 0,
         }
         for name, value in defaults.items():
             self.declare_parameter(name, value)
@@ -124,9 +125,10 @@ class ServerNode(Node):
 
     def _agents_listening(self) -> bool:
         """Every registered agent's node subscribes to the global topic (a recorder or a
-        monitor subscribing too must not make a missing agent look present)."""
-        if self.pub.get_subscription_count() < len(self.registered):
-            return False
+        monitor subscribing too must not make a missing agent look present), and so do
+        ``extra_subscribers`` others (the recorder of ``fednpg run --record``)."""
+        if self.pub.get_subscription_count() < len(self.registered) + self.extra_subscribers:
+            return False  # e.g. the recorder: it must hear round 1 too
         subs = Counter(f"{i.node_namespace.rstrip('/')}/{i.node_name}"
                        for i in self.get_subscriptions_info_by_topic(self.pub.topic_name))
         wanted = Counter(n for n in self.agent_nodes.values() if n)
