@@ -30,7 +30,10 @@ class RunRecorder:
         self.keep, self.meta = keep_checkpoints, meta
         (self.out / "checkpoints").mkdir(parents=True, exist_ok=True)
         path = self.out / "metrics.csv"
-        previous = list(csv.DictReader(open(path))) if append and path.exists() else []
+        previous = []
+        if append and path.exists():
+            with open(path) as f:
+                previous = list(csv.DictReader(f))
         self._file = open(path, "a" if previous else "w", newline="")
         self._csv = csv.writer(self._file)
         if not previous:
