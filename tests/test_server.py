@@ -182,3 +182,27 @@ def test_dense_fednpg_solves_averaged_hessian():
     res = srv.close_phase()
     assert np.allclose(res.y, np.linalg.solve(h, g))
     assert res.uplink_bytes[0] == (D + D * D) * 8
+
+
+def test_run_log_resumes_metrics_and_keeps_newest_checkpoints(tmp_path):
+    from fednpg_server_node.run_log import RunRecorder
+
+    def play(rec, srv):
+        srv.open_round()
+        for a in range(3):
+            srv.offer(update(a, srv.current_round, np.ones(D), np.ones(D)))
+        return rec.record(srv.close_phase(), srv)
+
+    srv, _ = server()
+    rec = RunRecorder(tmp_path, keep_checkpoints=2, meta={"algo": "admm"})
+    play(rec, srv), play(rec, srv), play(rec, srv)
+    rec.close()
+    assert sorted(p.name for p in (tmp_path / "checkpoints").iterdir()) == ["round_000002.npz", "round_000003.npz"]
+    state, _ = checkpoint.load(checkpoint.latest(tmp_path / "checkpoints"))
+    resumed = FedServer(ServerConfig(algo="admm"), [0, 1, 2], state)
+    rec = RunRecorder(tmp_path, keep_checkpoints=2, meta={"algo": "admm"}, append=True)
+    row = play(rec, resumed)
+    rec.close()
+    assert row["round"] == 4 and row["env_steps"] == 4 * 30
+    lines = (tmp_path / "metrics.csv").read_text().splitlines()
+    assert len(lines) == 5 and lines[0].startswith("round,") and lines[4].startswith("4,")
