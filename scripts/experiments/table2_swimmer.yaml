@@ -2,7 +2,8 @@ name: table2_swimmer
 description: >-
   Table 2 and Figure 2 (top), Swimmer-v4: standard FedNPG vs FedNPG-ADMM for N = 1, 2, 4, 8
   agents. "FedNPG" is the exact FedNPG direction by distributed CG (fednpg-cg, run to its
-  1e-10 tolerance: about 40 iterations measured on Swimmer, the cap of 100 is not reached),
+  1e-10 tolerance, cap 100: 30 iterations early in training; the cap binds in 39-63% of the
+  rounds later on, measured on the cpu runs),
   because the explicit-Hessian fednpg ships a 190 MB H_i per agent per round and costs about
   16x an ADMM round. Everything else is the paper's: 64x64 MLP, T = 2048, rho = 0.1,
   delta = 0.01. cpu budget cuts: 150 iterations instead of 1000, seeds 0-2 instead of 0-9.
