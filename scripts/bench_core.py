@@ -14,7 +14,6 @@ import json
 import time
 
 import mujoco
-import numpy as np
 
 from fednpg.config import from_dict
 from fednpg.simulate import build, run_round
@@ -146,5 +145,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    np.set_printoptions(precision=3)
     main()

@@ -49,9 +49,4 @@ def our_processes(run: Path) -> list[str]:
     return [line for line in out.splitlines() if str(run) in line and "ps -eo" not in line]
 
 
-def ros_env_for_test(domain: int) -> dict[str, str]:
-    from fednpg.launch import ros_env
-    return ros_env(domain)
-
-
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")

@@ -39,7 +39,6 @@ class FisherOperator:
                 self.gates.append((z > 0).astype(np.float64))
                 x = z * self.gates[-1]
         self.weight = np.exp(-2.0 * theta[-self.act_dim:]) / len(self.obs)
-        self.calls = 0
 
     def jvp(self, v: np.ndarray) -> np.ndarray:
         """J v: the change of the batch's action means along v, shape (B, act_dim)."""
@@ -64,7 +63,6 @@ class FisherOperator:
         return out
 
     def __call__(self, v: np.ndarray) -> np.ndarray:
-        self.calls += 1
         hv = self.vjp(self.jvp(v) * self.weight)
         hv[-self.act_dim:] += 2.0 * v[-self.act_dim:]
         if self.damping:
