@@ -24,6 +24,8 @@ Design choices a user may want to know:
   (``crc=``), so a payload altered in the log fails that check and is named with its
   sender. Only an alteration that also rewrites the label's crc stays unattributable:
   the broadcast depends on the updates only through their sum.
+- ADMM's y is the mean of the latest y_i of every agent heard from, so a log that starts
+  after round 1 is checked from the round by which every agent has been heard.
 - ``delta``, ``eta``, the algorithm and the selection seed come from config.yaml
   (default: next to the log). admm, fednpg, fednpg-cg and fedppo are all replayed.
 """
@@ -103,6 +105,7 @@ class Replayer:
         self.report = Report()
         self.suspects: dict[int, list[Problem]] = defaultdict(list)   # round -> its anomalies
         self.closed: int | None = None       # last round replayed to its result
+        self.unheard: set[int] = set()       # agents whose cached y_i (ADMM) the log has not shown yet
 
     def problem(self, p: Problem) -> None:
         self.report.problems.append(p)
@@ -121,9 +124,14 @@ class Replayer:
             rng = np.random.default_rng(self.cfg.seed)
             state = ServerState(first.rows[0].copy(), first.rows[1].copy(), k - 1, rng.bit_generator.state)
             self.server = FedServer(self.cfg, self.agent_ids, state)
+            if k > 1 and self.cfg.algo == "admm":
+                self.unheard = set(self.agent_ids)
+                self.problem(Problem(k, "note", "the log starts after round 1: y averages the latest y_i of every "
+                                                "agent, so broadcasts are checked from the round by which every "
+                                                "agent has been heard", fatal=False))
         elif self.closed != k - 1:
             self.problem(Problem(k, "incomplete", f"round {k - 1} was not replayed, nothing to compare with"))
-        else:
+        elif not self.unheard:
             for g in globals_k:
                 self._compare(k - 1, g, [self.server.state.theta, self.server.state.y],
                               f"theta^{k - 1}, y^{k - 1} (broadcast with round={k})")
@@ -166,6 +174,7 @@ class Replayer:
                 break
             if isinstance(out, RoundResult):
                 self.closed = k
+                self.unheard -= set(out.participants)
                 break
             it = out.extra.get("it")
             recorded = [b for b in broadcasts if b.kind == "cgvec" and b.extra.get("it") == it]

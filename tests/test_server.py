@@ -89,6 +89,22 @@ def test_missing_agent_round_closes_with_the_others():
     assert srv.open_round().round == 2
 
 
+def test_admm_averages_the_latest_y_i_of_every_agent_heard_from():
+    """An agent that does not answer keeps its last y_i in the average, and the next
+    broadcast names the agents whose new y_i went in (so each agent knows which it is)."""
+    srv, _ = server()
+    assert "used" not in srv.open_round().extra
+    ys = [np.full(D, 1.0), np.full(D, 2.0), np.full(D, 6.0)]
+    for a in range(3):
+        srv.offer(update(a, 1, ys[a], np.ones(D)))
+    srv.close_phase()
+    assert srv.open_round().extra["used"] == "0,1,2"
+    srv.offer(update(0, 2, np.full(D, 4.0), np.ones(D)))
+    res = srv.close_phase()
+    assert res.participants == [0] and np.allclose(res.y, (4.0 + 2.0 + 6.0) / 3)
+    assert srv.open_round().extra["used"] == "0"
+
+
 def test_quorum_not_met_rebroadcasts_same_round():
     srv, log = server(min_agents=2)
     first = srv.open_round()
@@ -139,7 +155,12 @@ def test_checkpoint_restores_exactly(tmp_path):
     assert meta == {"algo": "admm"} and state.round == 1
     twin = FedServer(ServerConfig(algo="admm", fraction=0.5, seed=11), list(range(6)), state)
     assert np.array_equal(twin.state.theta, srv.state.theta) and np.array_equal(twin.state.y, srv.state.y)
-    assert twin.open_round().extra["agents"] == srv.open_round().extra["agents"]
+    assert state.used == srv.state.used and sorted(state.y_agents) == sorted(srv.state.y_agents)
+    rng_state = rng.bit_generator.state
+    a, _ = play(srv, 2)
+    rng.bit_generator.state = rng_state
+    b, _ = play(twin, 2)
+    assert np.array_equal(a.theta, b.theta) and np.array_equal(a.y, b.y)  # the y_i cache came back too
 
 
 def test_corrupt_checkpoint_is_a_one_line_error(tmp_path):

@@ -77,6 +77,23 @@ def test_selection_runs_with_fewer_participants(tmp_path):
     assert len({tuple(r.participants) for r in res}) > 1
 
 
+def test_selection_keeps_the_agents_and_the_server_in_step():
+    """Under agent selection the server's cached y_i are the agents' own, and the duals of all
+    agents sum to zero (the invariant behind y = mean y_i), at every round."""
+    agents, server = build(from_dict({**SMALL, "agents": 4, "fraction": 0.5}))
+    for k in range(1, 6):
+        res = run_round(agents, server)
+        heard = [a for a in agents if a.admm.lam is not None]  # an agent commits y_i at the next broadcast
+        assert bool(heard) == (k > 1)
+        if heard:
+            assert np.abs(sum(a.admm.lam for a in heard)).max() < 1e-9
+        for a in agents:
+            held = a.admm.pending if a.id in res.participants else a.admm.y_i
+            if a.id in server.state.y_agents:
+                assert np.array_equal(server.state.y_agents[a.id], held)
+    assert np.allclose(server.state.y, np.mean(list(server.state.y_agents.values()), axis=0))
+
+
 @pytest.mark.parametrize("argv,message", [
     (["--agents", "0"], "agents must be a positive integer"),
     (["--eta", "1.5"], "eta must be in (0.0, 1.0]"),

@@ -13,23 +13,37 @@ Operator = Callable[[np.ndarray], np.ndarray]
 class AdmmState:
     """lambda_i and y_i: they persist across policy iterations, as in Algorithm 1.
 
-    Both start at the first broadcast y^0 (y_i^0 = y^0, lambda_i = 0), so the dual update
-    of round 1 is a no-op and sum_i lambda_i = 0 holds under full participation.
+    ``y_i`` is the iterate the server holds for this agent; a new one waits in ``pending``
+    until a broadcast says the server averaged it. Every agent takes the dual update at
+    every broadcast, selected or not, against that y_i, so sum_i lambda_i = 0 holds under
+    any agent selection, not only under full participation. An agent the server has never
+    averaged is not in the consensus yet: lambda_i = 0 and it solves from the broadcast y
+    (docs/algorithm.md, "agent selection"). Under full participation this is exactly
+    Algorithm 1: y_i^0 = y^0, lambda_i^0 = 0.
     """
 
     def __init__(self) -> None:
         self.lam: np.ndarray | None = None
         self.y_i: np.ndarray | None = None
+        self.pending: np.ndarray | None = None
         self.last_cg: CGIteration | None = None
 
-    def step(self, g: np.ndarray, hvp: Operator, y: np.ndarray, rho: float,
-             cg_iters: int, cg_tol: float) -> np.ndarray:
-        """lambda_i += rho (y_i - y); y_i = (H_i + rho I)^-1 (g_i - lambda_i + rho y), by CG from y_i."""
-        if self.y_i is None or self.lam is None:
-            self.y_i, self.lam = y.copy(), np.zeros_like(y)
-        self.lam += rho * (self.y_i - y)
-        rhs = g - self.lam + rho * y
-        self.last_cg = conjugate_gradient(lambda v: hvp(v) + rho * v, rhs, x0=self.y_i,
+    def observe(self, y: np.ndarray, rho: float, used: bool) -> None:
+        """A broadcast of y^(k-1): commit y_i if it went into y^(k-1), then lambda_i += rho (y_i - y)."""
+        if self.pending is not None and used:
+            self.y_i = self.pending
+            if self.lam is None:
+                self.lam = np.zeros_like(y)
+        self.pending = None
+        if self.y_i is not None and self.lam is not None:
+            self.lam += rho * (self.y_i - y)
+
+    def solve(self, g: np.ndarray, hvp: Operator, y: np.ndarray, rho: float,
+              cg_iters: int, cg_tol: float) -> np.ndarray:
+        """y_i = (H_i + rho I)^-1 (g_i - lambda_i + rho y), by CG warm-started at y_i."""
+        rhs = g + rho * y if self.lam is None else g - self.lam + rho * y
+        x0 = y if self.y_i is None else self.y_i
+        self.last_cg = conjugate_gradient(lambda v: hvp(v) + rho * v, rhs, x0=x0,
                                           iters=cg_iters, tol=cg_tol)
-        self.y_i = self.last_cg.x
-        return self.y_i
+        self.pending = self.last_cg.x
+        return self.pending

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 import torch
@@ -48,8 +49,8 @@ class RoundReport:
 
 
 class FedAgent:
-    def __init__(self, agent_id: int, cfg: AgentConfig, seed: int):
-        self.id, self.cfg = agent_id, cfg
+    def __init__(self, agent_id: int, cfg: AgentConfig, seed: int, log: Callable[[str], None] = lambda _: None):
+        self.id, self.cfg, self.log = agent_id, cfg, log
         s = agent_seed(seed, agent_id)
         self.spec = policy_spec(cfg.env_id, cfg.hidden)
         self.policy = GaussianPolicy(self.spec)
@@ -67,6 +68,7 @@ class FedAgent:
         self.round = -1
         self.report: RoundReport | None = None
         self._last: tuple[tuple, Envelope | None] | None = None
+        self._heard = -1  # round of the last global broadcast seen
 
     @property
     def d(self) -> int:
@@ -95,10 +97,21 @@ class FedAgent:
                         it=msg.extra.get("it", "0"))
         if msg.kind != "global":
             raise EnvelopeError(f"agents do not take kind={msg.kind} messages")
+        if self.cfg.algo == "admm":
+            self._observe(msg)
         selected = msg.extra.get("agents")
         if selected is not None and str(self.id) not in selected.split(","):
             return None
         return self._local_step(msg.round, msg.rows[0], msg.rows[1])
+
+    def _observe(self, msg: Envelope) -> None:
+        """The dual update every agent takes at every broadcast (see AdmmState)."""
+        if 0 <= self._heard < msg.round - 1:
+            self.log(f"agent {self.id}: missed the broadcast(s) of rounds {self._heard + 1}-{msg.round - 1}: "
+                     f"its lambda_i lags the server's y by {msg.round - 1 - self._heard} dual update(s)")
+        self._heard = msg.round
+        used = str(self.id) in msg.extra.get("used", "").split(",")
+        self.admm.observe(msg.rows[1], self.cfg.rho, used)
 
     def _local_step(self, rnd: int, theta: np.ndarray, y: np.ndarray) -> Envelope:
         cfg = self.cfg
@@ -133,7 +146,7 @@ class FedAgent:
         assert prob is not None
         if algo == "admm":
             g = prob.gradient()
-            y_i = self.admm.step(g, prob.fisher, y, cfg.rho, cfg.cg_iters, cfg.cg_tol)
+            y_i = self.admm.solve(g, prob.fisher, y, cfg.rho, cfg.cg_iters, cfg.cg_tol)
             prob.release()
             return make("update", algo, rnd, [y_i, g], agent=self.id, **extra), self.admm.last_cg.iterations
         if algo == "fednpg":

@@ -39,7 +39,7 @@ class AgentNode(Node):
         seed = self.get_parameter("seed").value
         if agent_id < 0 or seed < 0:
             raise ConfigError(f"agent_id and seed must be non-negative, got {agent_id}, {seed}")
-        self.agent = FedAgent(agent_id, self._config(), seed)
+        self.agent = FedAgent(agent_id, self._config(), seed, log=self.get_logger().warning)
         self.pub = self.create_publisher(Float64MultiArray, qos.update_topic(agent_id), qos.large_vectors())
         self.metrics = self.create_publisher(String, qos.metrics_topic(agent_id), qos.metrics())
         self.register = self.create_publisher(String, qos.REGISTER_TOPIC, qos.registration())

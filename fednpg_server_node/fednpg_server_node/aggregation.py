@@ -33,7 +33,7 @@ def trust_region_step(theta: np.ndarray, y: np.ndarray, g_sum: np.ndarray, n: in
 
 
 def admm_direction(ys: list[np.ndarray]) -> np.ndarray:
-    """y^k = mean of the y_i received (Algorithm 1, line 12)."""
+    """y^k = mean of the y_i (Algorithm 1, line 12): the latest one of every agent heard from."""
     return np.mean(ys, axis=0)
 
 

@@ -44,13 +44,22 @@ class RoundResult:
 
 @dataclass
 class ServerState:
-    """Everything needed to resume a federation exactly (see checkpoint.py)."""
+    """Everything needed to resume a federation exactly (see checkpoint.py).
+
+    ``y_agents`` holds the latest y_i the server averaged from each agent (ADMM): y is their
+    mean over every agent heard from so far, selected this round or not, which keeps
+    sum_i lambda_i = 0 under agent selection (docs/algorithm.md). ``used`` are the agents
+    whose messages formed the last round's result; the next broadcast names them, so an
+    agent knows whether the server holds its new y_i.
+    """
 
     theta: np.ndarray
     y: np.ndarray
     round: int
     rng_state: dict
     rejected: Counter = field(default_factory=Counter)
+    y_agents: dict[int, np.ndarray] = field(default_factory=dict)
+    used: list[int] = field(default_factory=list)
 
 
 class FedServer:
@@ -97,8 +106,9 @@ class FedServer:
             self.selected = list(self.agent_ids)
         self.round_open = True
         self.expect_kind = UPLINK_KIND[self.cfg.algo]
+        used = {"used": ",".join(map(str, self.state.used))} if self.state.used else {}
         msg = make("global", self.cfg.algo, rnd, [self.state.theta, self.state.y],
-                   agents=",".join(map(str, self.selected)))
+                   agents=",".join(map(str, self.selected)), **used)
         return self._send(msg)
 
     def _send(self, msg: Envelope) -> Envelope:
@@ -172,7 +182,9 @@ class FedServer:
         if algo == "fedppo":
             return self.state.y, fedavg_delta(theta, [r[0] for r in rows])
         if algo == "admm":
-            y, g_sum = admm_direction([r[0] for r in rows]), np.sum([r[1] for r in rows], axis=0)
+            cache = self.state.y_agents
+            cache.update((a, self.received[a].rows[0]) for a in sorted(self.received))
+            y, g_sum = admm_direction([cache[a] for a in sorted(cache)]), np.sum([r[1] for r in rows], axis=0)
         else:  # fednpg
             y, g_sum = dense_direction([r[0] for r in rows], [r[1:] for r in rows]), np.sum([r[0] for r in rows], axis=0)
         return y, trust_region_step(theta, y, g_sum, len(rows), cfg.delta, cfg.eta)
@@ -218,7 +230,7 @@ class FedServer:
             mean_return=ret_sum / eps if eps else math.nan, episodes=eps,
             env_steps=sum(int(m.extra.get("steps", 0)) for m in msgs),
             kl=float(np.mean(kls)) if kls else math.nan, cg_iterations=cg_iterations)
-        self.state.theta, self.state.y = step.theta, y
+        self.state.theta, self.state.y, self.state.used = step.theta, y, res.participants
         self.state.round = res.round
         self.state.rng_state = self.rng.bit_generator.state
         self._reset_round()

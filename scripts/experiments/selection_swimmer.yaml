@@ -1,9 +1,10 @@
 name: selection_swimmer
 description: >-
   Figure 4, agent selection, Swimmer-v4, N = 8, FedNPG-ADMM: the server draws 100%, 75% and
-  50% of the agents each round (8, 6, 4); agents left out keep their ADMM state frozen. The
-  100% runs are the very runs of table2_swimmer at N = 8 (same settings, run once). cpu
-  budget cuts: 150 iterations instead of 1000, seeds 0-2 instead of 0-9.
+  50% of the agents each round (8, 6, 4); agents left out take the dual update and keep
+  their last y_i in the average (docs/algorithm.md, "Agent selection"). The 100% runs are
+  the very runs of table2_swimmer at N = 8 (same settings, run once). cpu budget cuts: 150
+  iterations instead of 1000, seeds 0-2 instead of 0-9.
 base:
   env: Swimmer-v4
   agents: 8
