@@ -7,6 +7,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 from rosutil import fresh_domain, metrics_rows, our_processes, wait_for  # noqa: I001  (skips without rclpy)
 
@@ -22,24 +23,28 @@ def thetas(run_dir, rounds):
     return [checkpoint.load(checkpoint.path_for(run_dir / "checkpoints", k))[0] for k in rounds]
 
 
-def test_ros_run_is_bit_identical_to_simulator(tmp_path):
+@pytest.mark.parametrize("overrides", [{}, {"agents": 4, "fraction": 0.5, "iterations": 4}],
+                         ids=["all-agents", "agent-selection"])
+def test_ros_run_is_bit_identical_to_simulator(tmp_path, overrides):
     """Same seed and config: the ROS federation's theta after every round == the simulator's.
 
     Bit-identical, not merely close: both drive the same core objects with the same
     random streams, with one torch and one BLAS thread, and the wire carries float64
-    bytes unchanged.
+    bytes unchanged. Under agent selection the left-out agents' dual updates (driven by
+    the broadcasts they hear) must also agree, or y would differ from round 3 on.
     """
-    cfg = from_dict(SWIMMER_3)
+    cfg = from_dict({**SWIMMER_3, **overrides})
     assert run(cfg, tmp_path / "ros", LaunchOptions(round_timeout_s=120, domain_id=fresh_domain(),
                                                     namespaces=True), progress=False) == 0
     simulate(cfg, tmp_path / "sim", progress=False)
-    for ros, sim in zip(thetas(tmp_path / "ros", [1, 2, 3]), thetas(tmp_path / "sim", [1, 2, 3])):
+    rounds = list(range(1, cfg.iterations + 1))
+    for ros, sim in zip(thetas(tmp_path / "ros", rounds), thetas(tmp_path / "sim", rounds), strict=True):
         assert np.array_equal(ros.theta, sim.theta) and np.array_equal(ros.y, sim.y)
     strip = lambda rows: [{k: v for k, v in r.items() if k != "wall_time_s"} for r in rows]  # noqa: E731
     assert strip(metrics_rows(tmp_path / "ros")) == strip(metrics_rows(tmp_path / "sim"))
     assert not our_processes(tmp_path / "ros")
     logs = sorted(p.name for p in (tmp_path / "ros" / "logs").iterdir())
-    assert logs == ["agent_0.log", "agent_1.log", "agent_2.log", "server.log"]
+    assert logs == [f"agent_{i}.log" for i in range(cfg.agents)] + ["server.log"]
     assert "/robot_1/fednpg/agent_1/update" in (tmp_path / "ros" / "logs" / "agent_1.log").read_text()
 
 
