@@ -182,3 +182,22 @@ def test_ros_spot_check_matches_the_simulator(tmp_path):
     rep = json.loads((tmp_path / "cpu-iterations2-steps1024" / "ros_spot_check" / "spot_check.json").read_text())
     assert rep["returns_identical"] and rep["final_theta_identical"] and rep["audit_matches_sim"]
     assert all(r["sim_return"] is not None and r["audited_payload_bytes_per_agent"] == 77888 for r in rep["rounds"])
+
+
+def test_dense_vs_cg_report_agrees_at_smoke_size(tmp_path):
+    """dense_vs_cg.py end to end at a small policy; the full-size figure is in docs/RESULTS.md."""
+    dvc = _load("dense_vs_cg.py")
+    assert dvc.main(["--iterations", "2", "--out", str(tmp_path), "--set", "steps=256", "--set", "hidden=[8,8]",
+                     "--cg-iters", "500"]) == 0
+    rep = json.loads((tmp_path / "dense_vs_cg" / "report.json").read_text())
+    d = rep["d"]
+    assert [r["round"] for r in rep["rounds"]] == [1, 2]
+    assert all(r["y_rel_diff"] < 1e-6 and r["dense_uplink_bytes_per_agent"] == (d + d * d) * 8 for r in rep["rounds"])
+    assert (tmp_path / "dense_vs_cg" / "dense_vs_cg.png").stat().st_size > 1000
+
+
+def test_dense_vs_cg_fails_when_cg_is_cut_short(tmp_path):
+    """The check can fail: 2 CG iterations are far from the direct solve."""
+    dvc = _load("dense_vs_cg.py")
+    assert dvc.main(["--iterations", "1", "--out", str(tmp_path), "--set", "steps=256", "--set", "hidden=[8,8]",
+                     "--cg-iters", "2"]) == 1
