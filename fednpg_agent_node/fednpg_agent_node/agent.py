@@ -107,8 +107,10 @@ class FedAgent:
     def _observe(self, msg: Envelope) -> None:
         """The dual update every agent takes at every broadcast (see AdmmState)."""
         if 0 <= self._heard < msg.round - 1:
-            self.log(f"agent {self.id}: missed the broadcast(s) of rounds {self._heard + 1}-{msg.round - 1}: "
-                     f"its lambda_i lags the server's y by {msg.round - 1 - self._heard} dual update(s)")
+            first, last = self._heard + 1, msg.round - 1
+            rounds = f"round {first}" if first == last else f"rounds {first}-{last}"
+            self.log(f"agent {self.id}: missed the broadcast of {rounds}: its lambda_i lags the server's "
+                     f"by {last - first + 1} dual update(s)")
         self._heard = msg.round
         used = str(self.id) in msg.extra.get("used", "").split(",")
         self.admm.observe(msg.rows[1], self.cfg.rho, used)
