@@ -146,4 +146,4 @@ def test_an_agent_that_misses_a_broadcast_says_so():
                 if reply is not None:
                     server.offer(reply)
         server.close_phase()
-    assert log == ["agent 0: missed the broadcast of round 2: its lambda_i lags the server's by 1 dual update(s)"]
+    assert log == ["agent 0: missed the broadcast of round 2: its lambda_i misses 1 dual update(s)"]

@@ -109,8 +109,8 @@ class FedAgent:
         if 0 <= self._heard < msg.round - 1:
             first, last = self._heard + 1, msg.round - 1
             rounds = f"round {first}" if first == last else f"rounds {first}-{last}"
-            self.log(f"agent {self.id}: missed the broadcast of {rounds}: its lambda_i lags the server's "
-                     f"by {last - first + 1} dual update(s)")
+            self.log(f"agent {self.id}: missed the broadcast of {rounds}: its lambda_i misses "
+                     f"{last - first + 1} dual update(s)")
         self._heard = msg.round
         used = str(self.id) in msg.extra.get("used", "").split(",")
         self.admm.observe(msg.rows[1], self.cfg.rho, used)
