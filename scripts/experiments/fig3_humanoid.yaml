@@ -3,7 +3,7 @@ description: >-
   Figure 3 (right), Humanoid-v4, N = 8: FedPPO vs standard FedNPG vs FedNPG-ADMM, rewards and
   per-agent uplink (log scale). d = 727,074 (512x512x512 MLP), T = 512, rho = 0.01, critic
   learning rate 1e-5, as in the paper. "FedNPG" is distributed CG with 10 iterations (TRPO's
-  count, not run to tolerance: one agent-round already costs about 5 s on one core); the
+  count, not run to tolerance: one agent-round costs about 1.3 s on one core); the
   explicit H_i would be 4.2 TB per agent per round. cpu budget cuts, hard: 10 iterations
   instead of 3000 and seed 0 only, so the reward curves show the start of training and
   nothing about final rewards; the uplink per agent per round is exact at any length.

@@ -64,14 +64,16 @@ EXPERIMENT_KEYS = {"name", "description", "base", "grid", "plot_by", "budgets", 
 PAPER_KEYS = {"source", "claim", "values"}
 
 # Cost model: seconds per agent per round on one core at the task's reference T (the paper's),
-# measured on this machine (2 cores, idle otherwise) with the settings these files use:
-# fednpg-cg on Swimmer/Hopper runs CG to tolerance (about 40 / 65 iterations, measured 1.6x an
-# ADMM round), on Humanoid 10 iterations (as ADMM's local CG). FedPPO's 10 local epochs cost
-# about 2x (measured on Swimmer, assumed on Humanoid). A round costs participants x that.
+# measured on this machine (2 cores) with the settings these files use. Swimmer: from short
+# runs on an idle machine. Hopper and Humanoid: from the cpu runs' own wall times (two runs at
+# a time plus, for part of the time, one or two other runs, so up to 1.5x pessimistic).
+# fednpg-cg on Hopper hits its cap of 100 CG iterations in 91-94% of rounds (about 3x an ADMM
+# round); on Humanoid it stops at 10, as ADMM's local CG. FedPPO's 10 local epochs cost
+# about 2x (Swimmer) and 1.6x (Humanoid) an ADMM round. A round costs participants x that.
 COST_S: dict[str, tuple[int, dict[str, float]]] = {
     "Swimmer": (2048, {"admm": 0.25, "fednpg-cg": 0.40, "fedppo": 0.50}),
-    "Hopper": (1024, {"admm": 0.21, "fednpg-cg": 0.36}),
-    "Humanoid": (512, {"admm": 5.0, "fednpg-cg": 5.0, "fedppo": 10.0}),
+    "Hopper": (1024, {"admm": 0.35, "fednpg-cg": 1.0}),
+    "Humanoid": (512, {"admm": 1.3, "fednpg-cg": 1.3, "fedppo": 2.1}),
 }
 STARTUP_S = 3.0  # importing torch, gymnasium and MuJoCo and building the agents, per run
 FINAL_SHARE = 0.1  # final reward: mean over the last 10% of rounds

@@ -1,8 +1,8 @@
 name: table2_hopper
 description: >-
   Table 2 and Figure 2 (bottom), Hopper-v4: standard FedNPG vs FedNPG-ADMM for N = 1, 2, 4, 8
-  agents. "FedNPG" is the exact FedNPG direction by distributed CG (fednpg-cg, run to its
-  1e-10 tolerance: 55-70 iterations measured on Hopper, cap 100): with d = 18,438 the
+  agents. "FedNPG" is the FedNPG direction by distributed CG (fednpg-cg, tolerance 1e-10,
+  cap 100 iterations; the cap binds in 91-94% of the rounds of the cpu runs): with d = 18,438 the
   explicit H_i would be 2.7 GB per agent per round, which the fednpg baseline refuses.
   Everything else is the paper's: 128x128 MLP, T = 1024, rho = 0.1, delta = 0.01. cpu budget
   cuts: 150 iterations instead of 2000 (Hopper is far from converged there), seeds 0-2
