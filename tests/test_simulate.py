@@ -89,9 +89,9 @@ def test_selection_keeps_the_agents_and_the_server_in_step():
             assert np.abs(sum(a.admm.lam for a in heard)).max() < 1e-9
         for a in agents:
             held = a.admm.pending if a.id in res.participants else a.admm.y_i
-            if a.id in server.state.latest:
-                assert np.array_equal(server.state.latest[a.id][0], held)
-    assert np.allclose(server.state.y, np.mean([r[0] for r in server.state.latest.values()], axis=0))
+            if a.id in server.state.y_agents:
+                assert np.array_equal(server.state.y_agents[a.id], held)
+    assert np.allclose(server.state.y, np.mean(list(server.state.y_agents.values()), axis=0))
 
 
 @pytest.mark.parametrize("argv,message", [

@@ -20,12 +20,12 @@ def save(path: str | Path, state: ServerState, meta: dict | None = None) -> Path
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
-    ids = sorted(state.latest)
+    ids = sorted(state.y_agents)
     info = {"round": state.round, "rng_state": state.rng_state, "rejected": dict(state.rejected),
-            "used": state.used, "latest_agent_ids": ids, "meta": meta or {}}
-    latest = np.array([state.latest[a] for a in ids]).reshape(len(ids), 2, state.theta.size)
+            "used": state.used, "y_agent_ids": ids, "meta": meta or {}}
+    y_agents = np.array([state.y_agents[a] for a in ids]).reshape(len(ids), state.theta.size)
     with open(tmp, "wb") as f:
-        np.savez(f, theta=state.theta, y=state.y, latest=latest,
+        np.savez(f, theta=state.theta, y=state.y, y_agents=y_agents,
                  info=np.frombuffer(json.dumps(info).encode(), dtype=np.uint8))
         f.flush()
         os.fsync(f.fileno())
@@ -38,17 +38,17 @@ def load(path: str | Path) -> tuple[ServerState, dict]:
     try:
         with np.load(path) as z:
             theta, y = z["theta"].astype(np.float64), z["y"].astype(np.float64)
-            latest = z["latest"].astype(np.float64)
+            y_agents = z["y_agents"].astype(np.float64)
             info = json.loads(z["info"].tobytes().decode())
-            ids, used = [int(a) for a in info["latest_agent_ids"]], [int(a) for a in info["used"]]
+            ids, used = [int(a) for a in info["y_agent_ids"]], [int(a) for a in info["used"]]
     except (OSError, KeyError, ValueError, TypeError) as err:
         raise CheckpointError(f"cannot read checkpoint {path}: {err!r}") from None
     if (theta.shape != y.shape or theta.ndim != 1 or not np.isfinite(theta).all()
-            or latest.shape != (len(ids), 2, theta.size)):
+            or y_agents.shape != (len(ids), theta.size)):
         raise CheckpointError(f"checkpoint {path} is corrupt: theta {theta.shape}, y {y.shape}, "
-                              f"latest {latest.shape} for {len(ids)} agent(s)")
+                              f"y_agents {y_agents.shape} for {len(ids)} agent(s)")
     state = ServerState(theta, y, int(info["round"]), info["rng_state"], Counter(info["rejected"]),
-                        dict(zip(ids, latest)), used)
+                        dict(zip(ids, y_agents)), used)
     return state, info["meta"]
 
 

@@ -46,10 +46,9 @@ class RoundResult:
 class ServerState:
     """Everything needed to resume a federation exactly (see checkpoint.py).
 
-    ``latest`` holds the latest (y_i, g_i) the server averaged from each agent (ADMM): y is
-    the mean of the y_i over every agent heard from so far, selected this round or not,
-    which keeps sum_i lambda_i = 0 under agent selection, and the step's (sum g_i)^T y is
-    over the same pairs (docs/algorithm.md). ``used`` are the agents
+    ``y_agents`` holds the latest y_i the server averaged from each agent (ADMM): y is their
+    mean over every agent heard from so far, selected this round or not, which keeps
+    sum_i lambda_i = 0 under agent selection (docs/algorithm.md). ``used`` are the agents
     whose messages formed the last round's result; the next broadcast names them, so an
     agent knows whether the server holds its new y_i.
     """
@@ -59,7 +58,7 @@ class ServerState:
     round: int
     rng_state: dict
     rejected: Counter = field(default_factory=Counter)
-    latest: dict[int, np.ndarray] = field(default_factory=dict)  # agent -> rows (y_i, g_i)
+    y_agents: dict[int, np.ndarray] = field(default_factory=dict)
     used: list[int] = field(default_factory=list)
 
 
@@ -183,10 +182,9 @@ class FedServer:
         if algo == "fedppo":
             return self.state.y, fedavg_delta(theta, [r[0] for r in rows])
         if algo == "admm":
-            latest = self.state.latest
-            latest.update((a, self.received[a].rows) for a in sorted(self.received))
-            rows = [latest[a] for a in sorted(latest)]
-            y, g_sum = admm_direction([r[0] for r in rows]), np.sum([r[1] for r in rows], axis=0)
+            cache = self.state.y_agents
+            cache.update((a, self.received[a].rows[0]) for a in sorted(self.received))
+            y, g_sum = admm_direction([cache[a] for a in sorted(cache)]), np.sum([r[1] for r in rows], axis=0)
         else:  # fednpg
             y, g_sum = dense_direction([r[0] for r in rows], [r[1:] for r in rows]), np.sum([r[0] for r in rows], axis=0)
         return y, trust_region_step(theta, y, g_sum, len(rows), cfg.delta, cfg.eta)
