@@ -2,8 +2,8 @@
 
 Server, N agents (and the recorder) each get a params file and a log under the run
 directory, a private ROS_DOMAIN_ID and localhost-only discovery. Everything is torn
-down on success, failure or Ctrl-C: no orphan processes, no Fast DDS segments left in
-/dev/shm.
+down on success, failure, Ctrl-C or SIGTERM: no orphan processes, no Fast DDS segments
+left in /dev/shm.
 """
 from __future__ import annotations
 
@@ -165,6 +165,7 @@ def run(cfg: RunConfig, out: str | Path, opts: LaunchOptions | None = None, prog
     fed = Federation(out, env)
     bar = Progress(cfg.iterations) if progress else None
     code = 1
+    previous = _stop_on_signals()
     try:
         if opts.record:
             fed.start("recorder", "msgs_adapter.recorder", args=["--out", str(out / "traffic.mcap")])
@@ -185,7 +186,20 @@ def run(cfg: RunConfig, out: str | Path, opts: LaunchOptions | None = None, prog
         left = fed.clean_shm()
         if left:
             print(f"fednpg run: removed {len(left)} stale Fast DDS file(s) from /dev/shm", file=sys.stderr)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     return code
+
+
+def _interrupt(signum: int, _frame: object) -> None:
+    raise KeyboardInterrupt(signal.Signals(signum).name)
+
+
+def _stop_on_signals() -> dict[int, object]:
+    """SIGINT and SIGTERM both tear the federation down. Explicitly: a shell starts background
+    jobs with SIGINT ignored, and a service manager stops with SIGTERM, whose default would
+    kill the launcher and orphan the nodes. Returns the handlers to restore."""
+    return {sig: signal.signal(sig, _interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
 
 
 def _monitor(fed: Federation, metrics: Path, bar: Progress | None) -> int:

@@ -74,15 +74,18 @@ def test_killed_agent_round_completes_by_deadline(tmp_path):
     assert not our_processes(out)
 
 
-def test_ctrl_c_tears_everything_down(tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
+def test_ctrl_c_tears_everything_down(tmp_path, sig):
+    """Also when the launcher starts with SIGINT ignored, as a shell's background jobs do."""
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "fednpg.cli", "run", "--agents", "2", "--iterations", "50", "--steps", "300",
            "--hidden", "16,16", "--out", str(out), "--domain-id", str(fresh_domain())]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
     try:
         wait_for(lambda: len(metrics_rows(out)) >= 1, 120, "round 1")
         shm_before = set(os.listdir("/dev/shm"))
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(sig)
         output = proc.communicate(timeout=60)[0]
     finally:
         if proc.poll() is None:
