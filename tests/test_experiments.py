@@ -207,3 +207,11 @@ def test_dense_vs_cg_fails_when_cg_is_cut_short(tmp_path):
     dvc = _load("dense_vs_cg.py")
     assert dvc.main(["--iterations", "1", "--out", str(tmp_path), "--set", "steps=256", "--set", "hidden=[8,8]",
                      "--cg-iters", "2"]) == 1
+
+
+def test_step_curvature_diagnostic_runs(capsys):
+    sc = _load("step_curvature.py")
+    assert sc.main(["--iterations", "2", "--fraction", "1.0", "--set", "steps=256", "--set", "hidden=[8,8]",
+                    "--set", "agents=2"]) == 0
+    out = capsys.readouterr().out
+    assert out.count("ratio") == 3 and "median ratio" in out
