@@ -23,9 +23,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from msgs_adapter.envelope import AGENT_KINDS, EnvelopeError, parse_label
-from msgs_adapter.mcap_io import LogError, cdr_layout, read_log, series
+from msgs_adapter.mcap_io import VECTOR_TYPE, LogError, cdr_layout, read_log, series
 
-VECTOR_TYPE = "std_msgs/msg/Float64MultiArray"
 BROADCAST_KINDS = ("global", "cgvec")
 
 

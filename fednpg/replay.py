@@ -41,11 +41,9 @@ import yaml
 from fednpg_server_node.config import ServerConfig
 from fednpg_server_node.server import UPLINK_KIND, FedServer, RoundResult, ServerState
 from msgs_adapter.envelope import AGENT_KINDS, Envelope, EnvelopeError, parse_label
-from msgs_adapter.mcap_io import LogError, cdr_layout, read_log, series
+from msgs_adapter.mcap_io import VECTOR_TYPE, LogError, cdr_layout, read_log, series
 
 from .config import from_dict
-
-VECTOR_TYPE = "std_msgs/msg/Float64MultiArray"
 
 
 @dataclass

@@ -45,6 +45,7 @@ PRIMITIVES = {"bool", "byte", "char", "float32", "float64", "int8", "uint8", "in
 _FIELD_TYPE = re.compile(r"(?:^|\n)\s*([a-zA-Z0-9_/]+)(?:\[[^\]]*\])?\s+")
 _SPLIT = re.compile(r"_(\d{3,})$")
 MAGIC = b"\x89MCAP0\r\n"
+VECTOR_TYPE = "std_msgs/msg/Float64MultiArray"  # the type of every fednpg/1 message
 
 
 class LogError(ValueError):

@@ -42,10 +42,9 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E
 from rclpy.signals import SignalHandlerOptions  # noqa: E402
 
 from msgs_adapter import qos  # noqa: E402
-from msgs_adapter.mcap_io import LogError, SplitWriter, Topic, cdr_layout, type_hash  # noqa: E402
+from msgs_adapter.mcap_io import VECTOR_TYPE, LogError, SplitWriter, Topic, cdr_layout, type_hash  # noqa: E402
 
 DEFAULT_TOPICS = r"(.*/)?fednpg/.+"
-VECTOR_TYPE = "std_msgs/msg/Float64MultiArray"
 STRING_TYPE = "std_msgs/msg/String"
 KNOWN = {qos.GLOBAL_TOPIC: VECTOR_TYPE, qos.REGISTER_TOPIC: STRING_TYPE, qos.STATUS_TOPIC: STRING_TYPE}
 
