@@ -9,7 +9,8 @@ Design choices a user may want to know:
 - Every fednpg vector message counts, including duplicates and rejected ones, since they
   all crossed the network; a ratio above 1 shows them. The theory per agent per round is
   2d*8 (admm), (d+d^2)*8 (fednpg), (1+c)*d*8 with c the round's cgvec broadcasts
-  (fednpg-cg), d*8 (fedppo).
+  (fednpg-cg), d*8 (fedppo), plus the line search's scalars: 8 per probe and 16 per
+  step length in a trial (a gain and a KL).
 - A split log is read as one (``traffic.mcap``, ``traffic_001.mcap``, ...); a file cut short
   by a killed recorder is audited up to its last complete chunk and flagged "truncated".
 - String topics (register, status, metrics) are reported as control traffic, apart.
@@ -25,7 +26,7 @@ from pathlib import Path
 from msgs_adapter.envelope import AGENT_KINDS, EnvelopeError, parse_label
 from msgs_adapter.mcap_io import VECTOR_TYPE, LogError, cdr_layout, read_log, series
 
-BROADCAST_KINDS = ("global", "cgvec")
+BROADCAST_KINDS = ("global", "cgvec", "probe", "trial")
 
 
 @dataclass
@@ -48,6 +49,8 @@ class RoundAudit:
     agents: dict[int, Bytes] = field(default_factory=lambda: defaultdict(Bytes))
     downlink: dict[str, Bytes] = field(default_factory=lambda: defaultdict(Bytes))  # by kind
     cg_iterations: int = 0
+    probes: int = 0             # line-search probes (each answered by 1 scalar)
+    trial_steps: int = 0        # step lengths tried (each answered by a gain and a KL)
     done: bool = False          # the final broadcast that tells agents to stop
 
 
@@ -65,8 +68,9 @@ class LogAudit:
     def theory(self, r: RoundAudit) -> int:
         """Theoretical uplink payload of one agent in round ``r``, in bytes."""
         d = self.d
-        return 8 * {"admm": 2 * d, "fednpg": d + d * d, "fednpg-cg": (1 + r.cg_iterations) * d,
-                    "fedppo": d}.get(self.algo, 0)
+        base = {"admm": 2 * d, "fednpg": d + d * d, "fednpg-cg": (1 + r.cg_iterations) * d,
+                "fedppo": d}.get(self.algo, 0)
+        return 8 * (base + r.probes + 2 * r.trial_steps)
 
     def uplink_total(self) -> tuple[Bytes, int]:
         """All uplink traffic, and the theory for the same (round, agent) cells."""
@@ -99,7 +103,7 @@ def audit(path: str | Path) -> LogAudit:
         try:
             layout = cdr_layout(rec.data)
             meta = parse_label(layout.dims[0][0] if layout.dims else "")
-            rnd, d = int(meta["round"]), int(meta["d"])
+            rnd, width = int(meta["round"]), int(meta["d"])
         except (ValueError, EnvelopeError):
             log.unparsed.add(0, len(rec.data))
             continue
@@ -110,12 +114,15 @@ def audit(path: str | Path) -> LogAudit:
             r = log.rounds.setdefault(rnd, RoundAudit(rnd))
             r.downlink[kind].add(layout.count, len(rec.data))
             r.cg_iterations += kind == "cgvec"
+            r.probes += kind == "probe"
+            r.trial_steps += width if kind == "trial" else 0
             r.done |= meta.get("done") == "1"
         else:
             log.unparsed.add(layout.count, len(rec.data))
             continue
         algos[meta["algo"]] += 1
-        log.d = log.d or d
+        if kind == "global":
+            log.d = log.d or width
     if not log.rounds:
         raise LogError(f"no fednpg traffic in {path}")
     log.algo = algos.most_common(1)[0][0]

@@ -41,6 +41,7 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rho", type=float, help="ADMM penalty")
     p.add_argument("--delta", type=float, help="trust-region radius")
     p.add_argument("--eta", type=float, help="step size in (0, 1]")
+    p.add_argument("--step", help="step rule: linesearch (TRPO's, default) | paper (Algorithm 1, no line search)")
     p.add_argument("--steps", type=int, help="T: env steps per agent per round")
     p.add_argument("--hidden", type=_hidden, help="policy hidden sizes, e.g. 64,64")
     p.add_argument("--set", type=_key_value, action="append", default=[], metavar="KEY=VALUE",
@@ -52,7 +53,7 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
 def resolve(args: argparse.Namespace) -> RunConfig:
     values: dict[str, Any] = load_yaml(args.config) if args.config else {}
     values.update(dict(args.set))
-    for key in ("env", "agents", "algo", "iterations", "seed", "fraction", "rho", "delta", "eta",
+    for key in ("env", "agents", "algo", "iterations", "seed", "fraction", "rho", "delta", "eta", "step",
                 "steps", "hidden"):
         if getattr(args, key) is not None:
             values[key] = getattr(args, key)

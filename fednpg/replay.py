@@ -26,8 +26,12 @@ Design choices a user may want to know:
   the broadcast depends on the updates only through their sum.
 - ADMM's y is the mean of the latest y_i of every agent heard from, so a log that starts
   after round 1 is checked from the round by which every agent has been heard.
-- ``delta``, ``eta``, the algorithm and the selection seed come from config.yaml
-  (default: next to the log). admm, fednpg, fednpg-cg and fedppo are all replayed.
+- The line search is replayed too: its probe (y) and trial (the step lengths) broadcasts
+  are recomputed from the logged replies, and the accepted step shows in the next
+  broadcast's theta, so a server that accepted or rejected a step against the agents'
+  reported KL and gain diverges there.
+- ``delta``, ``eta``, the step rule, the algorithm and the selection seed come from
+  config.yaml (default: next to the log). admm, fednpg, fednpg-cg and fedppo are all replayed.
 """
 from __future__ import annotations
 
@@ -39,7 +43,7 @@ import numpy as np
 import yaml
 
 from fednpg_server_node.config import ServerConfig
-from fednpg_server_node.server import UPLINK_KIND, FedServer, RoundResult, ServerState
+from fednpg_server_node.server import FedServer, RoundResult, ServerState
 from msgs_adapter.envelope import AGENT_KINDS, Envelope, EnvelopeError, parse_label
 from msgs_adapter.mcap_io import VECTOR_TYPE, LogError, cdr_layout, read_log, series
 
@@ -158,12 +162,12 @@ class Replayer:
     def _phases(self, k: int, broadcasts: list[Envelope], updates: list[Upd]) -> None:
         srv = self.server
         assert srv is not None
-        phase: tuple[str, str | None] = (UPLINK_KIND[self.cfg.algo], None)
+        phase: tuple[str, str | None] = (srv.expect_kind, None)
         used: set[int] = set()
         while True:
             self._offer(k, [(i, u) for i, u in enumerate(updates) if (u.kind, _it(u)) == phase], used)
             for a in srv.missing():
-                self.problem(Problem(k, "missing", f"selected, but no {phase[0]} of it is in the log", a,
+                self.problem(Problem(k, "missing", f"asked, but no {phase[0]} of it is in the log", a,
                                      fatal=False))
             out = srv.close_phase()
             if out is None:
@@ -174,14 +178,17 @@ class Replayer:
                 self.closed = k
                 self.unheard -= set(out.participants)
                 break
+            # a later phase (CG vector, line-search probe or trial): the recorded broadcast must
+            # be what this server sends, so the line search's accept/reject is re-decided here
             it = out.extra.get("it")
-            recorded = [b for b in broadcasts if b.kind == "cgvec" and b.extra.get("it") == it]
+            what = out.kind + (f" it={it}" if it is not None else "")
+            recorded = [b for b in broadcasts if b.kind == out.kind and b.extra.get("it") == it]
             if not recorded:
-                self.problem(Problem(k, "incomplete", f"cgvec it={it} is not in the log"))
+                self.problem(Problem(k, "incomplete", f"{what} is not in the log"))
             for b in recorded:
-                self._compare(k, b, [out.rows[0]], f"cgvec it={it}")
+                self._compare(k, b, list(out.rows), what)
             self.report.broadcasts += len(recorded)
-            phase = ("fvp", it)
+            phase = (srv.expect_kind, srv.expect_it)
         for i, u in enumerate(updates):
             if i not in used:
                 self.problem(Problem(k, "injected", f"{u.kind} it={_it(u)} is no phase of this "
@@ -225,7 +232,7 @@ class Replayer:
         else:
             agent = None
             blame = ("not attributable to one agent: the updates enter the broadcast only through their sum"
-                     if recorded.kind == "global" else "the CG iterates of this round differ")
+                     if recorded.kind == "global" else f"this round's {recorded.kind} differs")
         self.problem(Problem(k, "divergence", f"recorded {what} differ from the recompute by "
                                               f"max |error| {err:.3g} (atol {self.atol:g}); {blame}", agent))
 

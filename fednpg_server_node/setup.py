@@ -11,7 +11,7 @@ package_name = "fednpg_server_node"
 setup(
     name=package_name,
     version="0.1.0",
-    packages=[package_name],
+    packages=[package_name, package_name + ".strategies"],
     package_data={package_name: ["*.xml"]},
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),

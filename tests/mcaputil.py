@@ -33,11 +33,18 @@ def cdr(env: Envelope) -> bytes:
     return serialize_message(to_msg(env))
 
 
-def fake_reply(algo: str, b: Envelope, agent: int, rng: np.random.Generator, h: np.ndarray) -> Envelope:
-    """What a well-behaved agent would answer, with made-up but valid numbers."""
+def fake_reply(algo: str, b: Envelope, agent: int, rng: np.random.Generator, h: np.ndarray,
+               probe: np.ndarray | None = None) -> Envelope:
+    """What a well-behaved agent would answer, with made-up but valid numbers: under the
+    line search, the KL along the probe ``y`` is its quadratic model 0.5 s^2 y^T H y."""
     d, rnd = b.d, b.round
     if b.kind == "cgvec":
         return make("fvp", algo, rnd, h @ b.rows[0], agent=agent, it=b.extra["it"])
+    if b.kind == "probe":
+        return make("curv", algo, rnd, np.array([b.rows[0] @ h @ b.rows[0]]), agent=agent)
+    if b.kind == "trial":
+        s, c = b.rows[0], probe @ h @ probe
+        return make("lsgain", algo, rnd, [s * c - 0.25 * s * s * c, 0.5 * s * s * c], agent=agent)
     g = rng.standard_normal(d)
     if algo == "admm":
         return make("update", algo, rnd, [np.linalg.solve(h, g), g], agent=agent, eps=1, ret="1.0", steps=10)
@@ -64,6 +71,7 @@ def synthetic_run(out: Path, algo: str = "admm", rounds: int = 3, agents: int = 
     srv = FedServer.fresh(cfg.server, list(range(agents)), rng.standard_normal(d))
     w = SplitWriter(out / "traffic.mcap")
     t = [1_000]
+    probe = None
 
     def put(topic: str, env: Envelope) -> None:
         t[0] += 1_000
@@ -73,10 +81,11 @@ def synthetic_run(out: Path, algo: str = "admm", rounds: int = 3, agents: int = 
         b = srv.open_round()
         while True:
             put("/fednpg/global", b)
-            for a in srv.selected if b.kind == "global" else sorted(srv.first):
+            probe = b.rows[0] if b.kind == "probe" else probe
+            for a in srv.selected if b.kind == "global" else srv.ask.agents:
                 if (b.round, a) in drop:
                     continue
-                reply = fake_reply(algo, b, a, rng, hs[a])
+                reply = fake_reply(algo, b, a, rng, hs[a], probe)
                 put(f"/robot_{a}/fednpg/agent_{a}/update", reply)
                 srv.offer(reply)
             out_ = srv.close_phase()

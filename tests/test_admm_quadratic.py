@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from fednpg_agent_node.admm import AdmmState
+from fednpg_agent_node.strategies.admm_state import AdmmState
 from fednpg_server_node.aggregation import admm_direction, trust_region_step
 
 

@@ -58,8 +58,7 @@ def test_paper_budget_is_the_papers_and_cpu_cuts_are_stated(exp):
     for _, _, cfg in xr.expand(exp, "paper", {}):
         task = PAPER_TASKS[cfg.env.split("-")[0]]
         assert cfg.iterations == task["iterations"]
-        assert (cfg.agent.steps, cfg.agent.hidden, cfg.agent.rho, cfg.agent.critic_lr) == \
-            (task["steps"], task["hidden"], task["rho"], task["critic_lr"])
+        assert (cfg.agent.steps, cfg.agent.hidden, cfg.agent.rho) == (task["steps"], task["hidden"], task["rho"])
         assert cfg.server.delta == 0.01
     assert exp.budgets["paper"]["seeds"] == list(range(10))
     cpu = exp.budgets["cpu"]

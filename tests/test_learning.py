@@ -8,6 +8,7 @@ with -g_i it fell to about -22. A threshold of 18 sits between with room on both
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from fednpg.config import from_dict
 from fednpg.simulate import build, run_round
@@ -19,3 +20,28 @@ def test_swimmer_admm_learns():
     returns = [run_round(agents, server).mean_return for _ in range(cfg.iterations)]
     assert np.mean(returns[-3:]) > 18.0, returns
     assert np.mean(returns[-3:]) > returns[0] + 12.0, returns
+
+
+# The wave-1 defaults, under which long runs diverged (docs/algorithm.md, "practical settings").
+WAVE1 = {"step": "paper", "damping": 0.01, "mean_output": "tanh", "critic_lr": 3e-4, "critic_epochs": 5,
+         "critic_minibatch": 256, "critic_normalize_targets": False}
+
+
+@pytest.mark.parametrize("settings", [{}, pytest.param(WAVE1, marks=pytest.mark.xfail(strict=True, reason=(
+    "wave-1 defaults: measured 9% of steps above 1.5 delta (max 0.089) and ||theta|| 6.9 -> 30.7")))],
+    ids=["defaults", "wave1-defaults"])
+def test_no_late_divergence_over_200_rounds(settings):
+    """Swimmer, N = 1, T = 128 (H_i of rank <= 256 against d = 452): the directions one batch
+    does not see pile up when damping is small and the step is not sized on the direction
+    taken. Measured with today's defaults: max KL 0.013, ||theta|| 6.9 -> 8.8."""
+    cfg = from_dict({"env": "Swimmer-v4", "agents": 1, "seed": 0, "steps": 128, "hidden": [16, 16], **settings})
+    agents, server = build(cfg)
+    norms, kls = [np.linalg.norm(server.state.theta)], []
+    for _ in range(200):
+        res = run_round(agents, server)
+        kls.append(agents[0].problem.kl_to(res.theta))  # the step's KL, measured on its own batch
+        norms.append(np.linalg.norm(res.theta))
+        assert np.isfinite(res.theta).all()
+    kls = np.array(kls)
+    assert np.mean(kls <= 1.5 * cfg.server.delta) >= 0.99, np.sort(kls)[-5:]
+    assert max(norms) < 1.6 * norms[0], (norms[0], max(norms))

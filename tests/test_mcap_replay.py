@@ -51,7 +51,26 @@ def test_partial_selection_is_replayed_from_the_seed(tmp_path):
     log = synthetic_run(tmp_path / "r", "admm", rounds=4, agents=5, fraction=0.4, d=D)
     report = run_replay(log)
     assert report.passed, summary(report)
-    assert report.updates == 4 * 2
+    assert report.updates == 4 * 2 * 3  # update, curv, lsgain of 2 agents a round
+
+
+def test_replay_re_decides_the_line_search(tmp_path):
+    """The logged replies say every trial step breaks the KL bound, yet the logged server
+    stepped: the replayed server keeps theta, so the next broadcast diverges."""
+    log = synthetic_run(tmp_path / "r", "admm", rounds=3, d=D)
+
+    def edit(msgs):
+        for i in updates(msgs, rnd=2):
+            env = from_cdr(msgs[i][-1])
+            if env.kind == "lsgain":
+                msgs[i] = (*msgs[i][:-1], cdr(make("lsgain", "admm", 2, [env.rows[0], env.rows[1] + 1.0],
+                                                   agent=env.agent)))
+        return msgs
+
+    report = run_replay(tamper(tmp_path, log, edit))
+    assert not report.passed
+    first = report.first_divergence()
+    assert first.round == 2 and "theta^2" in first.detail, summary(report)
 
 
 def tamper(tmp_path, log, edit):
@@ -74,8 +93,8 @@ def test_altered_payload_fails_at_that_round(tmp_path):
     report = run_replay(tamper(tmp_path, log, edit))
     assert not report.passed
     first = report.first_divergence()
-    assert first.round == 2 and "not attributable" in first.detail
-    assert "round 2: divergence: recorded theta^2, y^2 (broadcast with round=3)" in summary(report)
+    assert first.round == 2 and "differs" in first.detail
+    assert "round 2: divergence: recorded probe differ" in summary(report)
 
 
 def test_non_finite_payload_is_named(tmp_path):
@@ -91,7 +110,8 @@ def test_non_finite_payload_is_named(tmp_path):
     report = run_replay(tamper(tmp_path, log, edit))
     assert not report.passed
     injected = [p for p in report.problems if p.what == "injected"]
-    assert [(p.round, p.agent) for p in injected] == [(2, 1)] and "non-finite" in injected[0].detail
+    # its update is dropped, so its curv and lsgain answer phases it was never asked to
+    assert {(p.round, p.agent) for p in injected} == {(2, 1)} and "non-finite" in injected[0].detail
     assert report.first_divergence().agent == 1
 
 

@@ -38,16 +38,19 @@ def recorded(tmp_path_factory):
 
 
 def test_audit_counts_2d_per_agent_per_round(recorded):
+    """Per agent per round: the update (2d), then the line search's curvature (1) and its
+    10 trial gains and KLs (20): three messages."""
     a = audit(recorded)
     d = 4868  # Swimmer-v4, 64x64 policy
+    per_round = 2 * d + 1 + 20
     assert (a.algo, a.d, a.truncated) == ("admm", d, [])
     assert sorted(a.rounds) == [1, 2, 3, 4, 5, 6] and a.rounds[6].done and not a.rounds[6].agents
     for k in range(1, 6):
-        assert {ag: (b.messages, b.floats) for ag, b in a.rounds[k].agents.items()} == {i: (1, 2 * d) for i in range(3)}
-        assert a.theory(a.rounds[k]) == 2 * d * 8
+        assert {ag: (b.messages, b.floats) for ag, b in a.rounds[k].agents.items()} == {i: (3, per_round) for i in range(3)}
+        assert a.theory(a.rounds[k]) == per_round * 8
     floats, wire, down = independent_count(recorded)
     up, theory = a.uplink_total()
-    assert up.floats == sum(floats.values()) == 15 * 2 * d and up.payload == theory
+    assert up.floats == sum(floats.values()) == 15 * per_round and up.payload == theory
     assert up.wire == sum(wire.values()) and a.downlink_total().wire == sum(down.values())
     assert {(k, ag): b.wire for k, r in a.rounds.items() for ag, b in r.agents.items()} == dict(wire)
     assert set(a.control) == {"metrics", "register", "status"}
@@ -56,7 +59,8 @@ def test_audit_counts_2d_per_agent_per_round(recorded):
 def test_replay_passes(recorded, capsys):
     assert cli.main(["replay", str(recorded)]) == 0
     out = capsys.readouterr().out
-    assert "replay: PASS: 5 rounds, 15 updates, 6 broadcasts" in out and "bit-identical" in out
+    # 6 globals, and a probe and a trial in each of the 5 rounds
+    assert "replay: PASS: 5 rounds, 45 updates, 16 broadcasts" in out and "bit-identical" in out
 
 
 def _tamper(recorded, tmp_path, edit):

@@ -16,6 +16,8 @@ D = 6
 
 
 def server(algo="admm", agents=(0, 1, 2), **kw) -> tuple[FedServer, list[str]]:
+    """Algorithm 1's step unless a test asks for the line search (tested on its own below)."""
+    kw.setdefault("step", "paper")
     log: list[str] = []
     srv = FedServer.fresh(ServerConfig(algo=algo, **kw), list(agents), np.zeros(D), log=log.append)
     return srv, log
@@ -153,7 +155,7 @@ def test_checkpoint_restores_exactly(tmp_path):
     path = checkpoint.save(tmp_path / "c.npz", srv.state, {"algo": "admm"})
     state, meta = checkpoint.load(path)
     assert meta == {"algo": "admm"} and state.round == 1
-    twin = FedServer(ServerConfig(algo="admm", fraction=0.5, seed=11), list(range(6)), state)
+    twin = FedServer(ServerConfig(algo="admm", fraction=0.5, seed=11, step="paper"), list(range(6)), state)
     assert np.array_equal(twin.state.theta, srv.state.theta) and np.array_equal(twin.state.y, srv.state.y)
     assert state.used == srv.state.used and sorted(state.y_agents) == sorted(srv.state.y_agents)
     rng_state = rng.bit_generator.state
@@ -220,10 +222,102 @@ def test_run_log_resumes_metrics_and_keeps_newest_checkpoints(tmp_path):
     rec.close()
     assert sorted(p.name for p in (tmp_path / "checkpoints").iterdir()) == ["round_000002.npz", "round_000003.npz"]
     state, _ = checkpoint.load(checkpoint.latest(tmp_path / "checkpoints"))
-    resumed = FedServer(ServerConfig(algo="admm"), [0, 1, 2], state)
+    resumed = FedServer(ServerConfig(algo="admm", step="paper"), [0, 1, 2], state)
     rec = RunRecorder(tmp_path, keep_checkpoints=2, meta={"algo": "admm"}, append=True)
     row = play(rec, resumed)
     rec.close()
     assert row["round"] == 4 and row["env_steps"] == 4 * 30
     lines = (tmp_path / "metrics.csv").read_text().splitlines()
     assert len(lines) == 5 and lines[0].startswith("round,") and lines[4].startswith("4,")
+
+
+# ---- the line search (step=linesearch, the default) ------------------------------------
+def ls_server(**kw):
+    return server(step="linesearch", **kw)
+
+
+def to_probe(srv, ys, gs, rnd=1):
+    for a, (y, g) in enumerate(zip(ys, gs)):
+        assert srv.offer(update(a, rnd, y, g)) is None
+    return srv.close_phase()
+
+
+def test_line_search_takes_the_largest_step_within_the_kl_bound_with_a_gain():
+    srv, _ = ls_server(agents=(0, 1))
+    srv.open_round()
+    ys = [np.full(D, 1.0), np.full(D, 3.0)]
+    probe = to_probe(srv, ys, [np.ones(D), np.ones(D)])
+    y = np.full(D, 2.0)
+    assert probe.kind == "probe" and np.array_equal(probe.rows[0], y) and probe.extra["agents"] == "0,1"
+    for a, c in ((0, 3.0), (1, 5.0)):
+        assert srv.offer(make("curv", "admm", 1, np.array([c]), agent=a)) is None
+    trial = srv.close_phase()
+    s_max = math.sqrt(2 * 0.01 / 4.0)
+    steps = s_max * 0.8 ** np.arange(10)
+    assert trial.kind == "trial" and np.allclose(trial.rows[0], steps)
+    # the KL bound (1.5 delta) fails for the two longest steps; the third has a gain
+    kl = np.array([0.03, 0.02, 0.014] + [0.01] * 7)
+    gain = np.array([1.0, 1.0, 0.5] + [0.1] * 7)
+    for a in (0, 1):
+        assert srv.offer(make("lsgain", "admm", 1, [gain + a, kl], agent=a)) is None
+    res = srv.close_phase()
+    assert isinstance(res, RoundResult)
+    assert np.allclose(res.theta, steps[2] * y) and np.array_equal(res.y, y)
+    assert res.ls_tries == 3 and res.ls_fraction == pytest.approx(0.64) and res.kl == pytest.approx(0.014)
+    assert res.kl_round == 1 and res.gain == pytest.approx(1.0)
+    assert res.uplink_bytes == {0: (2 * D + 1 + 20) * 8, 1: (2 * D + 1 + 20) * 8}
+
+
+def test_line_search_keeps_theta_when_no_step_passes():
+    srv, log = ls_server(agents=(0,))
+    srv.open_round()
+    to_probe(srv, [np.ones(D)], [np.ones(D)])
+    srv.offer(make("curv", "admm", 1, np.array([1.0]), agent=0))
+    srv.close_phase()
+    srv.offer(make("lsgain", "admm", 1, [-np.ones(10), np.full(10, 0.001)], agent=0))
+    res = srv.close_phase()
+    assert np.array_equal(res.theta, np.zeros(D)) and res.alpha == 0.0 and res.kl == 0.0
+    assert res.ls_tries == 10 and res.ls_fraction == 0.0 and "none of 10 steps" in res.skipped
+    assert any("no step" in line for line in log)
+
+
+def test_line_search_goes_on_without_stragglers_and_never_waits_for_ever():
+    srv, log = ls_server()
+    srv.open_round()
+    to_probe(srv, [np.ones(D)] * 3, [np.ones(D)] * 3)
+    srv.offer(make("curv", "admm", 1, np.array([2.0]), agent=1))
+    trial = srv.close_phase()  # the deadline passed: agents 0 and 2 did not answer
+    assert trial.kind == "trial" and trial.extra["agents"] == "1"
+    assert np.allclose(trial.rows[0][0], math.sqrt(2 * 0.01 / 2.0))
+    assert any("no answer from agent(s) [0, 2] (curv)" in line for line in log)
+    assert srv.offer(make("lsgain", "admm", 1, [np.ones(10), np.zeros(10)], agent=0)).startswith("not selected")
+    res = srv.close_phase()  # and nobody answered the trial
+    assert np.array_equal(res.theta, np.zeros(D)) and "no trial reply" in res.skipped
+    assert srv.open_round().round == 2
+
+
+def test_line_search_rejects_wrong_widths_and_non_positive_curvature():
+    srv, _ = ls_server(agents=(0,))
+    srv.open_round()
+    to_probe(srv, [np.ones(D)], [np.ones(D)])
+    assert srv.offer(make("curv", "admm", 1, np.ones(2), agent=0)).startswith("wrong size")
+    assert srv.offer(make("lsgain", "admm", 1, [np.ones(10), np.ones(10)], agent=0)).startswith("wrong phase")
+    srv.offer(make("curv", "admm", 1, np.array([-1.0]), agent=0))
+    res = srv.close_phase()
+    assert isinstance(res, RoundResult) and "curvature" in res.skipped and res.alpha == 0.0
+
+
+def test_fedppo_takes_no_line_search():
+    srv, _ = ls_server(algo="fedppo", agents=(0,))
+    srv.open_round()
+    srv.offer(make("delta", "fedppo", 1, np.ones(D), agent=0))
+    assert isinstance(srv.close_phase(), RoundResult)
+
+
+@pytest.mark.parametrize("key,value", [("eps", "abc"), ("ret", "nan"), ("steps", "1.5"), ("kl", "inf")])
+def test_a_label_value_that_does_not_parse_is_rejected_not_a_crash(key, value):
+    srv, _ = server(agents=(0,))
+    srv.open_round()
+    msg = make("update", "admm", 1, [np.ones(D), np.ones(D)], agent=0, **{key: value})
+    assert srv.offer(msg).startswith("malformed")
+    assert srv.state.rejected["malformed"] == 1

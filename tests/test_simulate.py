@@ -17,6 +17,9 @@ def rows(run):
         return [{k: v for k, v in r.items() if k != "wall_time_s"} for r in csv.DictReader(f)]
 
 
+# what every NPG agent adds per round under the default line search: y^T H y, then a gain and
+# a KL for each of the 10 step lengths
+LINE_SEARCH_BYTES = 8 * (1 + 2 * 10)
 SMALL = {"env": "Swimmer-v4", "agents": 2, "iterations": 2, "steps": 300, "hidden": [16, 16],
          "keep_checkpoints": 0}
 
@@ -41,15 +44,15 @@ def test_run_directory_contents(tmp_path):
     metrics = rows(run)
     assert [r["round"] for r in metrics] == ["1", "2", "3"]
     d = 8 * 8 + 8 + 8 * 8 + 8 + 8 * 2 + 2 + 2
-    assert all(int(r["uplink_bytes_per_agent"]) == 2 * d * 8 for r in metrics)
+    assert all(int(r["uplink_bytes_per_agent"]) == 2 * d * 8 + LINE_SEARCH_BYTES for r in metrics)
     assert sorted(p.name for p in (run / "checkpoints").iterdir()) == ["round_000002.npz", "round_000003.npz"]
     assert main(["plot", str(run)]) == 0
     assert (run / "plots" / "rewards.png").stat().st_size > 1000
 
 
-@pytest.mark.parametrize("algo,per_agent", [("fednpg-cg", lambda d, it: (1 + it) * d * 8),
+@pytest.mark.parametrize("algo,per_agent", [("fednpg-cg", lambda d, it: (1 + it) * d * 8 + LINE_SEARCH_BYTES),
                                             ("fedppo", lambda d, it: d * 8),
-                                            ("fednpg", lambda d, it: (d + d * d) * 8)])
+                                            ("fednpg", lambda d, it: (d + d * d) * 8 + LINE_SEARCH_BYTES)])
 def test_baselines_run_and_count_their_bytes(tmp_path, algo, per_agent):
     res = simulate(from_dict({**SMALL, "algo": algo, "cg_iters": 4}), tmp_path / algo, progress=False)
     d = 8 * 16 + 16 + 16 * 16 + 16 + 16 * 2 + 2 + 2
@@ -83,12 +86,13 @@ def test_selection_keeps_the_agents_and_the_server_in_step():
     agents, server = build(from_dict({**SMALL, "agents": 4, "fraction": 0.5}))
     for k in range(1, 6):
         res = run_round(agents, server)
-        heard = [a for a in agents if a.admm.lam is not None]  # an agent commits y_i at the next broadcast
+        admm = {a.id: a.strategy.admm for a in agents}
+        heard = [s for s in admm.values() if s.lam is not None]  # an agent commits y_i at the next broadcast
         assert bool(heard) == (k > 1)
         if heard:
-            assert np.abs(sum(a.admm.lam for a in heard)).max() < 1e-9
+            assert np.abs(sum(s.lam for s in heard)).max() < 1e-9
         for a in agents:
-            held = a.admm.pending if a.id in res.participants else a.admm.y_i
+            held = admm[a.id].pending if a.id in res.participants else admm[a.id].y_i
             if a.id in server.state.y_agents:
                 assert np.array_equal(server.state.y_agents[a.id], held)
     assert np.allclose(server.state.y, np.mean(list(server.state.y_agents.values()), axis=0))
@@ -135,9 +139,9 @@ def test_existing_run_is_not_overwritten(tmp_path, capsys):
 
 def test_an_agent_that_misses_a_broadcast_says_so():
     """A missed broadcast is a missed dual update: the agent cannot repair it, it must say it."""
-    agents, server = build(from_dict({**SMALL, "agents": 2, "fraction": 0.5}))
+    agents, server = build(from_dict({**SMALL, "agents": 2, "fraction": 0.5, "step": "paper"}))
     log: list[str] = []
-    agents[0].log = log.append
+    agents[0].strategy.log = log.append
     for _ in range(3):
         msg = server.open_round()
         for agent in agents:

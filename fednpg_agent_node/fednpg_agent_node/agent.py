@@ -1,10 +1,13 @@
 """One federated agent: answers the server's broadcasts with its local step.
 
 The simulator and the ROS agent node both drive this object with Envelopes, so the
-mathematics (and the random streams) are the same in both.
+mathematics (and the random streams) are the same in both. What differs between
+algorithms is the strategy's (``strategies/``); the rollout is the collector's, and the
+line-search phases (``probe``, ``trial``) are answered here alike for every NPG algorithm.
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from typing import Callable
@@ -13,16 +16,14 @@ import numpy as np
 import torch
 from threadpoolctl import threadpool_limits
 
-from msgs_adapter.checks import ConfigError
-from msgs_adapter.envelope import Envelope, EnvelopeError, make
+from msgs_adapter.envelope import MAX_TRIALS, Envelope, EnvelopeError, make
 
-from .admm import AdmmState
+from .collect import Collector
 from .config import AgentConfig
-from .critic import Critic
 from .local_problem import LocalProblem
 from .policy import GaussianPolicy, PolicySpec
-from .ppo import PPOLearner
-from .rollout import Sampler, gae, make_env
+from .rollout import make_env
+from .strategies import AGENT_STRATEGIES
 
 
 def agent_seed(seed: int, agent_id: int) -> int:
@@ -30,9 +31,10 @@ def agent_seed(seed: int, agent_id: int) -> int:
     return int(np.random.SeedSequence([seed, agent_id]).generate_state(1)[0])
 
 
-def policy_spec(env_id: str, hidden: tuple[int, ...]) -> PolicySpec:
+def policy_spec(env_id: str, hidden: tuple[int, ...], output: str = "linear") -> PolicySpec:
     env, _ = make_env(env_id, 0)
-    spec = PolicySpec(int(env.observation_space.shape[0]), int(env.action_space.shape[0]), tuple(hidden))
+    spec = PolicySpec(int(env.observation_space.shape[0]), int(env.action_space.shape[0]), tuple(hidden),
+                      output=output)
     env.close()
     return spec
 
@@ -46,42 +48,33 @@ class RoundReport:
     env_steps: int
     timings: dict[str, float] = field(default_factory=dict)
     cg_iterations: int = 0
+    explained_variance: float = math.nan
 
 
 class FedAgent:
     def __init__(self, agent_id: int, cfg: AgentConfig, seed: int, log: Callable[[str], None] = lambda _: None):
         self.id, self.cfg, self.log = agent_id, cfg, log
         s = agent_seed(seed, agent_id)
-        self.spec = policy_spec(cfg.env_id, cfg.hidden)
+        self.spec = policy_spec(cfg.env_id, cfg.hidden, cfg.mean_output)
         self.policy = GaussianPolicy(self.spec)
-        self.sampler = Sampler(cfg.env_id, self.policy, s)
-        self.critic = Critic(self.spec.obs_dim, cfg.hidden, cfg.critic_lr, cfg.critic_epochs,
-                             cfg.critic_minibatch, s + 1)
-        self.admm = AdmmState()
-        self.ppo = (PPOLearner(self.policy, self.spec.d, cfg.ppo_lr, cfg.ppo_clip, cfg.ppo_epochs,
-                               cfg.ppo_minibatch, s + 2) if cfg.algo == "fedppo" else None)
-        if cfg.algo == "fednpg" and self.spec.d > cfg.max_dense_d:
-            raise ConfigError(
-                f"algo=fednpg ships the d x d Hessian; d={self.spec.d} exceeds max_dense_d="
-                f"{cfg.max_dense_d} ({self.spec.d ** 2 * 8 / 1e9:.1f} GB per agent): use fednpg-cg")
+        self.collector = Collector(cfg, self.policy, s)
+        self.strategy = AGENT_STRATEGIES[cfg.algo](cfg, self.policy, s, log)
         self.problem: LocalProblem | None = None
+        self._direction: np.ndarray | None = None  # this round's probe: the line the trials are on
         self.round = -1
         self.report: RoundReport | None = None
         self._last: tuple[tuple, Envelope | None] | None = None
-        self._heard = -1  # round of the last global broadcast seen
 
     @property
     def d(self) -> int:
         return self.spec.d
 
     def handle(self, msg: Envelope) -> Envelope | None:
-        """Reply to a broadcast, or None when this agent is not selected for the round.
+        """Reply to a broadcast, or None when this agent is not asked.
 
         A repeated broadcast (the server re-sends when its quorum was not met) gets the
         same reply again: the local step, and the ADMM state, advance once per round.
         """
-        if msg.d != self.d:
-            raise EnvelopeError(f"broadcast has d={msg.d}, this agent's policy has d={self.d}")
         key = (msg.round, msg.kind, msg.extra.get("it"))
         if self._last is not None and self._last[0] == key:
             return self._last[1]
@@ -90,77 +83,55 @@ class FedAgent:
         return reply
 
     def _reply(self, msg: Envelope) -> Envelope | None:
-        if msg.kind == "cgvec":
-            if self.problem is None or msg.round != self.round:
-                raise EnvelopeError(f"cgvec for round {msg.round}, but this agent's batch is of round {self.round}")
-            return make("fvp", self.cfg.algo, msg.round, self.problem.fisher(msg.rows[0]), agent=self.id,
-                        it=msg.extra.get("it", "0"))
-        if msg.kind != "global":
-            raise EnvelopeError(f"agents do not take kind={msg.kind} messages")
-        if self.cfg.algo == "admm":
-            self._observe(msg)
-        selected = msg.extra.get("agents")
-        if selected is not None and str(self.id) not in selected.split(","):
+        if msg.kind == "global":
+            if msg.d != self.d:
+                raise EnvelopeError(f"broadcast has d={msg.d}, this agent's policy has d={self.d}")
+            self.strategy.observe(self.id, msg)
+            return self._local_step(msg.round, msg.rows[0], msg.rows[1]) if self._asked(msg) else None
+        if not self._asked(msg):
             return None
-        return self._local_step(msg.round, msg.rows[0], msg.rows[1])
+        if self.problem is None or msg.round != self.round:
+            raise EnvelopeError(f"{msg.kind} for round {msg.round}, but this agent's batch is of round {self.round}")
+        if msg.kind == "probe":
+            if msg.d != self.d:
+                raise EnvelopeError(f"probe has d={msg.d}, this agent's policy has d={self.d}")
+            self._direction = msg.rows[0].copy()
+            return make("curv", self.cfg.algo, msg.round, np.array([self.problem.curvature(self._direction)]),
+                        agent=self.id)
+        if msg.kind == "trial":
+            if self._direction is None or msg.d > MAX_TRIALS:
+                raise EnvelopeError(f"trial of round {msg.round} without this round's probe, or with {msg.d} steps")
+            gains, kls = self.problem.line(self._direction, msg.rows[0])
+            return make("lsgain", self.cfg.algo, msg.round, [gains, kls], agent=self.id)
+        return self.strategy.answer(self.id, msg, self.problem)
 
-    def _observe(self, msg: Envelope) -> None:
-        """The dual update every agent takes at every broadcast (see AdmmState)."""
-        if 0 <= self._heard < msg.round - 1:
-            first, last = self._heard + 1, msg.round - 1
-            rounds = f"round {first}" if first == last else f"rounds {first}-{last}"
-            self.log(f"agent {self.id}: missed the broadcast of {rounds}: its lambda_i misses "
-                     f"{last - first + 1} dual update(s)")
-        self._heard = msg.round
-        used = str(self.id) in msg.extra.get("used", "").split(",")
-        self.admm.observe(msg.rows[1], self.cfg.rho, used)
+    def _asked(self, msg: Envelope) -> bool:
+        named = msg.extra.get("agents")
+        return named is None or str(self.id) in named.split(",")
 
     def _local_step(self, rnd: int, theta: np.ndarray, y: np.ndarray) -> Envelope:
-        cfg = self.cfg
-        kl = self.problem.kl_to(theta) if self.problem is not None else None
-        t0 = time.perf_counter()
-        batch = self.sampler.sample(theta, cfg.steps)
-        t1 = time.perf_counter()
-        values = self.critic.values(np.vstack([batch.obs, batch.final_obs, batch.last_obs[None]]))
-        v, v_final, v_last = values[:cfg.steps], values[cfg.steps:2 * cfg.steps], values[-1]
-        next_v = np.append(v[1:], v_last)
-        next_v[batch.boundary] = v_final[batch.boundary]
-        adv = gae(batch.rew, v, next_v, batch.terminal, batch.boundary, cfg.gamma, cfg.gae_lambda)
-        self.critic.fit(batch.obs, adv + v)
-        if cfg.normalize_adv:
-            adv = (adv - adv.mean()) / (adv.std() + 1e-8)
-        t2 = time.perf_counter()
-        self.problem = LocalProblem(self.policy, theta, batch.obs, batch.act, adv, cfg.damping)
-        extra = {"eps": len(batch.episode_returns), "steps": cfg.steps}
-        if batch.episode_returns:
-            extra["ret"] = repr(float(np.mean(batch.episode_returns)))
+        # The KL of the previous step, measured on the batch it was computed from: only that
+        # batch's step is the one this broadcast took (not so when this agent sat out rounds).
+        kl = self.problem.kl_to(theta) if self.problem is not None and self.round == rnd - 1 else None
+        col = self.collector.collect(theta)
+        self.problem, self._direction = col.problem, None
+        extra = {"eps": len(col.episode_returns), "steps": self.cfg.steps}
+        if col.episode_returns:
+            extra["ret"] = repr(float(np.mean(col.episode_returns)))
         if kl is not None:
             extra["kl"] = repr(kl)
-        reply, cg_its = self._solve(rnd, theta, y, extra)
-        t3 = time.perf_counter()
+        if math.isfinite(col.explained_variance):
+            extra["ev"] = repr(col.explained_variance)
+        sat = col.problem.saturation()
+        if math.isfinite(sat):
+            extra["sat"] = repr(sat)
+        t0 = time.perf_counter()
+        reply = self.strategy.uplink(self.id, rnd, col.problem, theta, y, extra)
         self.round = rnd
-        self.report = RoundReport(rnd, batch.episode_returns, cfg.steps,
-                                  {"rollout": t1 - t0, "critic": t2 - t1, "solve": t3 - t2}, cg_its)
+        self.report = RoundReport(rnd, col.episode_returns, self.cfg.steps,
+                                  {**col.timings, "solve": time.perf_counter() - t0}, self.strategy.cg_iterations,
+                                  col.explained_variance)
         return reply
-
-    def _solve(self, rnd: int, theta: np.ndarray, y: np.ndarray, extra: dict) -> tuple[Envelope, int]:
-        cfg, prob, algo = self.cfg, self.problem, self.cfg.algo
-        assert prob is not None
-        if algo == "admm":
-            g = prob.gradient()
-            y_i = self.admm.solve(g, prob.fisher, y, cfg.rho, cfg.cg_iters, cfg.cg_tol)
-            prob.release()
-            return make("update", algo, rnd, [y_i, g], agent=self.id, **extra), self.admm.last_cg.iterations
-        if algo == "fednpg":
-            g = prob.gradient()
-            h = prob.fisher.dense()
-            prob.release()
-            return make("hessian", algo, rnd, [g[None, :], h], agent=self.id, **extra), 0
-        if algo == "fednpg-cg":
-            return make("grad", algo, rnd, prob.gradient(), agent=self.id, **extra), 0
-        assert self.ppo is not None
-        delta = self.ppo.delta(theta, prob.obs, prob.act, prob.adv)
-        return make("delta", algo, rnd, delta, agent=self.id, **extra), 0
 
 
 def limit_threads(n: int = 1) -> None:

@@ -5,13 +5,15 @@ from dataclasses import dataclass
 
 from msgs_adapter.checks import ConfigError, in_range, one_of, positive
 
-ALGOS = ("admm", "fednpg", "fednpg-cg", "fedppo")
+from .policy import MEAN_OUTPUTS
 
-# Paper, hyperparameter table: MLP, rho, T, learning rate (the critic's Adam step here).
+# Paper, hyperparameter table: MLP, rho, T, iterations.
 PAPER_TASKS: dict[str, dict] = {
-    "Swimmer": {"hidden": (64, 64), "rho": 0.1, "steps": 2048, "critic_lr": 3e-4, "iterations": 1000},
-    "Hopper": {"hidden": (128, 128), "rho": 0.1, "steps": 1024, "critic_lr": 3e-4, "iterations": 2000},
-    "Humanoid": {"hidden": (512, 512, 512), "rho": 0.01, "steps": 512, "critic_lr": 1e-5, "iterations": 3000},
+# The table's learning rates (3e-4, 3e-4, 1e-5) are not used for the critic: the paper says it
+# follows SB3's TRPO, whose critic takes lr 1e-3 (docs/algorithm.md, "critic").
+    "Swimmer": {"hidden": (64, 64), "rho": 0.1, "steps": 2048, "iterations": 1000},
+    "Hopper": {"hidden": (128, 128), "rho": 0.1, "steps": 1024, "iterations": 2000},
+    "Humanoid": {"hidden": (512, 512, 512), "rho": 0.01, "steps": 512, "iterations": 3000},
 }
 
 
@@ -29,13 +31,15 @@ class AgentConfig:
     gamma: float = 0.99
     gae_lambda: float = 0.95
     rho: float = 0.1              # ADMM penalty
-    damping: float = 0.01         # added to every H_i (all algorithms): H_i is rank <= T*act_dim
+    damping: float = 0.1          # added to every H_i (all algorithms): H_i is rank <= T*act_dim
     cg_iters: int = 10
     cg_tol: float = 1e-10
     normalize_adv: bool = True
-    critic_lr: float = 3e-4
-    critic_epochs: int = 5
-    critic_minibatch: int = 256
+    mean_output: str = "linear"   # the Gaussian mean's output function: linear | tanh
+    critic_lr: float = 1e-3       # sb3-contrib TRPO's critic: 10 epochs of 128 at 1e-3
+    critic_epochs: int = 10
+    critic_minibatch: int = 128
+    critic_normalize_targets: bool = True
     max_dense_d: int = 6000       # standard FedNPG ships d x d H_i: refuse beyond this
     ppo_clip: float = 0.2
     ppo_epochs: int = 10
@@ -44,7 +48,9 @@ class AgentConfig:
 
     def __post_init__(self) -> None:
         self.hidden = tuple(self.hidden)
-        one_of("algo", self.algo, ALGOS)
+        from .strategies import AGENT_STRATEGIES  # the strategies import this module
+        one_of("algo", self.algo, tuple(AGENT_STRATEGIES))
+        one_of("mean_output", self.mean_output, MEAN_OUTPUTS)
         if not self.hidden:
             raise ConfigError("hidden must list at least one layer size, e.g. [64, 64]")
         for h in self.hidden:

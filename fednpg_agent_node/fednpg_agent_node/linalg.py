@@ -29,15 +29,12 @@ class FisherOperator:
         # forward pass, keeping each layer's input and the derivative of its activation
         self.inputs, self.gates = [], []
         x = self.obs
-        for k, ((_, bs), w) in enumerate(zip(self.slices, self.weights)):
+        for (_, bs), w, act in zip(self.slices, self.weights, policy.spec.activations):
             self.inputs.append(x)
             z = x @ w.T + theta[bs]
-            if k == len(self.weights) - 1:
-                x = np.tanh(z)
-                self.gates.append(1.0 - x * x)
-            else:
-                self.gates.append((z > 0).astype(np.float64))
-                x = z * self.gates[-1]
+            x = act.numpy(z)
+            self.gates.append(act.slope(z, x))
+        self.mean = x
         self.weight = np.exp(-2.0 * theta[-self.act_dim:]) / len(self.obs)
 
     def jvp(self, v: np.ndarray) -> np.ndarray:

@@ -1,4 +1,4 @@
-"""What one agent's batch defines: the policy gradient g_i, the KL Hessian H_i, the KL."""
+"""What one agent's batch defines: g_i, the KL Hessian H_i, and the surrogate and KL along a line."""
 from __future__ import annotations
 
 import numpy as np
@@ -20,6 +20,7 @@ class LocalProblem:
         self.adv = torch.from_numpy(np.ascontiguousarray(adv))
         self.damping = damping
         self._fisher: FisherOperator | None = None
+        self._logp: torch.Tensor | None = None
 
     def gradient(self) -> np.ndarray:
         """g_i = mean_t grad log pi(a_t|s_t) A_t (per-sample mean, as in TRPO/SB3)."""
@@ -35,11 +36,36 @@ class LocalProblem:
             self._fisher = FisherOperator(self.policy, self.theta, self.obs.numpy(), self.damping)
         return self._fisher
 
+    def curvature(self, v: np.ndarray) -> float:
+        """v^T (H_i + damping I) v: the KL's quadratic model along v, as TRPO sizes its step."""
+        return float(v @ self.fisher(v))
+
+    def line(self, v: np.ndarray, steps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Surrogate gain and mean KL(pi_theta || pi_theta+s v) on this batch, for each s in ``steps``.
+
+        The gain is mean_t (ratio_t - 1) A_t, TRPO's importance-sampled improvement of the
+        surrogate over theta (where it is mean_t A_t).
+        """
+        if self._logp is None:
+            with torch.no_grad():
+                self._logp = self.policy.log_prob(torch.from_numpy(self.theta), self.obs, self.act)
+        gains, kls = np.empty(len(steps)), np.empty(len(steps))
+        base, direction = torch.from_numpy(self.theta), torch.from_numpy(v)
+        with torch.no_grad():
+            for j, s in enumerate(steps):
+                cand = base + float(s) * direction
+                ratio = torch.exp(self.policy.log_prob(cand, self.obs, self.act) - self._logp)
+                gains[j] = float(((ratio - 1.0) * self.adv).mean())
+                kls[j] = float(self.policy.kl(base, cand, self.obs))
+        return gains, kls
+
     def kl_to(self, theta_new: np.ndarray) -> float:
         """Measured mean KL(pi_theta || pi_theta_new) on this batch's states."""
         with torch.no_grad():
             return float(self.policy.kl(torch.from_numpy(self.theta), torch.from_numpy(theta_new), self.obs))
 
-    def release(self) -> None:
-        """Drop the cached activations (memory) once the round's solve is done."""
-        self._fisher = None
+    def saturation(self) -> float:
+        """Share of action-mean outputs with |tanh| > 0.99 (NaN for a linear mean)."""
+        if self.policy.spec.output != "tanh":
+            return float("nan")
+        return float(np.mean(np.abs(self.fisher.mean) > 0.99))

@@ -8,20 +8,56 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 import torch
+
+from msgs_adapter.checks import one_of
 
 LOG_2PI = math.log(2.0 * math.pi)
 
 
 @dataclass(frozen=True)
+class Activation:
+    """One activation, written once for every place that needs it: the torch forward pass
+    (policy and critic), the numpy rollout twin, and the Fisher operator's derivative."""
+
+    torch: Callable[[torch.Tensor], torch.Tensor]
+    numpy: Callable[[np.ndarray], np.ndarray]
+    slope: Callable[[np.ndarray, np.ndarray], np.ndarray]  # d act / dz, from z and act(z)
+
+
+ACTIVATIONS: dict[str, Activation] = {
+    "relu": Activation(torch.relu, lambda z: np.maximum(z, 0.0), lambda z, x: (z > 0).astype(np.float64)),
+    "tanh": Activation(torch.tanh, np.tanh, lambda z, x: 1.0 - x * x),
+    "linear": Activation(lambda z: z, lambda z: z, lambda z, x: np.ones_like(z)),
+}
+MEAN_OUTPUTS = ("linear", "tanh")
+
+
+@dataclass(frozen=True)
 class PolicySpec:
-    """Shapes of the MLP: obs_dim -> hidden... -> act_dim (ReLU hidden, tanh mean) + log_std."""
+    """Shapes of the MLP: obs_dim -> hidden... -> act_dim, plus a state-independent log_std.
+
+    ``activation`` is the hidden layers' (the paper's ReLU); ``output`` is the mean's
+    output function (docs/algorithm.md: linear by default, tanh as the paper may mean).
+    """
 
     obs_dim: int
     act_dim: int
     hidden: tuple[int, ...]
+    activation: str = "relu"
+    output: str = "linear"
+
+    def __post_init__(self) -> None:
+        one_of("activation", self.activation, tuple(ACTIVATIONS))
+        one_of("mean_output", self.output, MEAN_OUTPUTS)
+
+    @property
+    def activations(self) -> list[Activation]:
+        """Per layer: the hidden activation, then the mean's output function."""
+        return [ACTIVATIONS[self.activation]] * len(self.hidden) + [ACTIVATIONS[self.output]]
 
     @property
     def layer_shapes(self) -> list[tuple[int, int]]:
@@ -74,14 +110,13 @@ class GaussianPolicy:
         self.spec = spec
         self._slices = spec.slices()
         self._shapes = spec.layer_shapes
+        self._acts = spec.activations
 
     # ---- torch, differentiable w.r.t. the flat theta -------------------------------
     def mean(self, theta: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
         x = obs
-        last = len(self._slices) - 1
-        for k, ((ws, bs), (o, i)) in enumerate(zip(self._slices, self._shapes)):
-            x = torch.addmm(theta[bs], x, theta[ws].view(o, i).t())
-            x = torch.tanh(x) if k == last else torch.relu(x)
+        for (ws, bs), (o, i), act in zip(self._slices, self._shapes, self._acts):
+            x = act.torch(torch.addmm(theta[bs], x, theta[ws].view(o, i).t()))
         return x
 
     def log_std(self, theta: torch.Tensor) -> torch.Tensor:
@@ -104,8 +139,6 @@ class GaussianPolicy:
     # ---- numpy, one observation, for rollouts --------------------------------------
     def numpy_mean(self, theta: np.ndarray, obs: np.ndarray) -> np.ndarray:
         x = obs
-        last = len(self._slices) - 1
-        for k, ((ws, bs), (o, i)) in enumerate(zip(self._slices, self._shapes)):
-            x = theta[ws].reshape(o, i) @ x + theta[bs]
-            x = np.tanh(x) if k == last else np.maximum(x, 0.0)
+        for (ws, bs), (o, i), act in zip(self._slices, self._shapes, self._acts):
+            x = act.numpy(theta[ws].reshape(o, i) @ x + theta[bs])
         return x

@@ -12,6 +12,10 @@ class Step:
     theta: np.ndarray
     alpha: float          # multiplier of y in theta += alpha y (0 when skipped)
     skipped: str          # "" or why no step was taken
+    kl: float = math.nan          # the step's mean KL, measured on the round's batches (line search)
+    gain: float = math.nan        # its surrogate gain, likewise
+    tries: int = 0                # step lengths the line search evaluated before accepting
+    fraction: float = math.nan    # accepted step / the curvature's full step (0: none accepted)
 
     def norm(self, theta_old: np.ndarray) -> float:
         return float(np.linalg.norm(self.theta - theta_old))

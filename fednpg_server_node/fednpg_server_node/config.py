@@ -4,8 +4,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from msgs_adapter.checks import ConfigError, in_range, one_of, positive
+from msgs_adapter.envelope import MAX_TRIALS
 
-ALGOS = ("admm", "fednpg", "fednpg-cg", "fedppo")
+STEP_RULES = ("linesearch", "paper")
 
 
 @dataclass
@@ -13,6 +14,10 @@ class ServerConfig:
     algo: str = "admm"
     delta: float = 0.01       # trust-region radius (paper: 0.01 on every task)
     eta: float = 1.0          # step size in (0, 1]; 1 is the full NPG/TRPO step
+    step: str = "linesearch"  # linesearch (TRPO's, the paper's experiments) | paper (Algorithm 1)
+    ls_backtrack: float = 0.8  # line search: each try shrinks the step by this
+    ls_steps: int = 10        # line search: step lengths tried
+    ls_kl_factor: float = 1.5  # line search: accept KL <= ls_kl_factor x delta
     fraction: float = 1.0     # share of agents selected per round
     min_agents: int = 1       # quorum: fewer answers by the deadline -> re-broadcast
     cg_iters: int = 10        # fednpg-cg: CG iterations, each one O(d) round trip
@@ -20,7 +25,14 @@ class ServerConfig:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        one_of("algo", self.algo, ALGOS)
+        from .strategies import SERVER_STRATEGIES  # the strategies import this module
+        one_of("algo", self.algo, tuple(SERVER_STRATEGIES))
+        one_of("step", self.step, STEP_RULES)
+        in_range("ls_backtrack", self.ls_backtrack, 0.0, 1.0, lo_open=True, hi_open=True)
+        positive("ls_steps", self.ls_steps, integer=True)
+        if self.ls_steps > MAX_TRIALS:
+            raise ConfigError(f"ls_steps must be at most {MAX_TRIALS}, got {self.ls_steps}")
+        positive("ls_kl_factor", self.ls_kl_factor)
         positive("delta", self.delta)
         in_range("eta", self.eta, 0.0, 1.0, lo_open=True)
         in_range("fraction", self.fraction, 0.0, 1.0, lo_open=True)

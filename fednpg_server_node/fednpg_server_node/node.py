@@ -6,6 +6,7 @@ resolved name of their update topic, so they may live in any namespace.
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 import time
@@ -33,13 +34,14 @@ from .config import ServerConfig  # noqa: E402
 from .run_log import Progress, RunRecorder  # noqa: E402
 from .server import FedServer, RoundResult  # noqa: E402
 
+SERVER_FIELDS = [f.name for f in dataclasses.fields(ServerConfig)]  # each one a parameter
+
 
 class ServerNode(Node):
     def __init__(self) -> None:
         super().__init__("fednpg_server")
         p = self._params()
-        self.cfg = ServerConfig(**{k: p[k] for k in ("algo", "delta", "eta", "fraction", "min_agents",
-                                                       "cg_iters", "cg_tol", "seed")})
+        self.cfg = ServerConfig(**{k: p[k] for k in SERVER_FIELDS})
         for key in ("iterations", "round_timeout_s", "start_timeout_s"):
             if p[key] <= 0:
                 raise ConfigError(f"{key} must be positive, got {p[key]}")
@@ -71,8 +73,8 @@ class ServerNode(Node):
 
     def _params(self) -> dict:
         defaults = {
-            "run_dir": "runs/ros", "checkpoint": "", "agents": Parameter.Type.INTEGER_ARRAY, "algo": "admm", "delta": 0.01,
-            "eta": 1.0, "fraction": 1.0, "min_agents": 1, "cg_iters": 10, "cg_tol": 1e-10, "seed": 0,
+            "run_dir": "runs/ros", "checkpoint": "", "agents": Parameter.Type.INTEGER_ARRAY,
+            **{k: getattr(ServerConfig(), k) for k in SERVER_FIELDS},
             "iterations": 10, "keep_checkpoints": 5, "round_timeout_s": 600.0, "start_timeout_s": 300.0,
             "global_topic": qos.GLOBAL_TOPIC, "extra_subscribers": 0,
         }

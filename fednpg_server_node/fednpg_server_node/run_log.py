@@ -10,19 +10,24 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 from . import checkpoint
 from .server import FedServer, RoundResult
 
 COLUMNS = ["round", "wall_time_s", "env_steps", "mean_return", "episodes", "participants",
-           "uplink_bytes_per_agent", "downlink_bytes", "step_norm", "alpha", "kl", "cg_iterations",
+           "uplink_bytes_per_agent", "downlink_bytes", "step_norm", "alpha", "kl", "kl_round", "gain",
+           "ls_tries", "ls_fraction", "explained_variance", "theta_norm", "saturation", "cg_iterations",
            "rejected", "skipped"]
 
 
 class RunRecorder:
     """Appends one metrics row per round and keeps the newest server checkpoints.
 
-    ``kl`` in row k is what the round-k participants measured on their round-(k-1)
-    batches: the KL of the step taken at the end of round k-1 (empty in round 1).
+    ``kl`` is the mean KL of the step of round ``kl_round``, measured on the batches that
+    step was computed from: this round's under the line search; under the paper's step the
+    next broadcast's participants measure it, so it is the previous round's (and only
+    agents that took part in that round report it).
     """
 
     def __init__(self, out: str | Path, keep_checkpoints: int, meta: dict, append: bool = False):
@@ -50,7 +55,10 @@ class RunRecorder:
             "env_steps": self.total_steps, "mean_return": _num(res.mean_return), "episodes": res.episodes,
             "participants": len(res.participants), "uplink_bytes_per_agent": int(up),
             "downlink_bytes": res.downlink_bytes, "step_norm": repr(res.step_norm), "alpha": repr(res.alpha),
-            "kl": _num(res.kl), "cg_iterations": res.cg_iterations,
+            "kl": _num(res.kl), "kl_round": res.kl_round if math.isfinite(res.kl) else "",
+            "gain": _num(res.gain), "ls_tries": res.ls_tries, "ls_fraction": _num(res.ls_fraction),
+            "explained_variance": _num(res.explained_variance), "theta_norm": repr(float(np.linalg.norm(res.theta))),
+            "saturation": _num(res.saturation), "cg_iterations": res.cg_iterations,
             "rejected": sum(server.state.rejected.values()), "skipped": res.skipped,
         }
         self._csv.writerow([row[c] for c in COLUMNS])

@@ -16,12 +16,13 @@ import numpy as np
 
 from msgs_adapter.envelope import Envelope, make
 
-from .aggregation import Step, admm_direction, dense_direction, fedavg_delta, trust_region_step
-from .cg import CGIteration
+from .aggregation import Step
 from .config import ServerConfig
+from .step_rule import STEP_RULES
+from .strategies import SERVER_STRATEGIES, Ask, Direction, Outcome
 
-# The kind every algorithm's agents send in the first phase of a round.
-UPLINK_KIND = {"admm": "update", "fednpg": "hessian", "fednpg-cg": "grad", "fedppo": "delta"}
+# Label values the server reads from a round's first-phase messages, and how they must parse.
+NUMERIC_EXTRAS: dict[str, type] = {"eps": int, "steps": int, "ret": float, "kl": float, "ev": float, "sat": float}
 
 
 @dataclass
@@ -38,8 +39,14 @@ class RoundResult:
     mean_return: float                 # over all episodes completed in the round's batches
     episodes: int
     env_steps: int
-    kl: float                          # agents' measured KL for the step that led here
+    kl: float                          # measured mean KL of the step of round ``kl_round``
+    kl_round: int                      # this round (line search) or the one before (paper step)
     cg_iterations: int = 0
+    gain: float = math.nan             # the step's surrogate gain (line search)
+    ls_tries: int = 0
+    ls_fraction: float = math.nan
+    explained_variance: float = math.nan   # participants' critics, before this batch's fit
+    saturation: float = math.nan           # share of tanh-saturated action means (tanh output)
 
 
 @dataclass
@@ -68,6 +75,8 @@ class FedServer:
         if not agent_ids:
             raise ValueError("the server needs at least one agent id")
         self.cfg, self.agent_ids, self.log = cfg, sorted(agent_ids), log
+        self.strategy = SERVER_STRATEGIES[cfg.algo](cfg, log)
+        self.step_rule = STEP_RULES[cfg.step](cfg)
         self.state = state
         self.rng = np.random.default_rng()
         self.rng.bit_generator.state = state.rng_state
@@ -85,13 +94,16 @@ class FedServer:
     def _reset_round(self) -> None:
         self.round_open = False
         self.selected: list[int] = []
-        self.expect_kind, self.expect_it = "", None
+        self.phase = 0                     # 0: the first uplink; then one per Ask
+        self.ask: Ask | None = None
+        self.driver = self.strategy        # who takes the next phase's replies
+        self.expect_kind, self.expect_it, self.expect_width = "", None, self.d
         self.received: dict[int, Envelope] = {}
         self.first: dict[int, Envelope] = {}
+        self.direction: Direction | None = None
         self.broadcast: Envelope | None = None
         self.downlink = 0
         self.uplink: Counter = Counter()
-        self.cg: CGIteration | None = None
 
     def open_round(self) -> Envelope:
         """Select this round's agents and return the global broadcast (theta, y)."""
@@ -105,7 +117,7 @@ class FedServer:
         else:
             self.selected = list(self.agent_ids)
         self.round_open = True
-        self.expect_kind = UPLINK_KIND[self.cfg.algo]
+        self.expect_kind = self.strategy.uplink_kind
         used = {"used": ",".join(map(str, self.state.used))} if self.state.used else {}
         msg = make("global", self.cfg.algo, rnd, [self.state.theta, self.state.y],
                    agents=",".join(map(str, self.selected)), **used)
@@ -147,15 +159,18 @@ class FedServer:
             return f"not selected: {who} was not asked this round"
         if msg.kind != self.expect_kind or (self.expect_it is not None and msg.extra.get("it") != self.expect_it):
             return f"wrong phase: {who} it={msg.extra.get('it')}, expected kind={self.expect_kind} it={self.expect_it}"
-        if msg.d != self.d:
-            return f"wrong size: {who} d={msg.d}, theta has d={self.d}"
+        if msg.d != self.expect_width:
+            return f"wrong size: {who} d={msg.d}, this phase takes d={self.expect_width}"
         if msg.agent in self.received:
             return f"duplicate: {who} already answered this phase"
+        for key, parse in NUMERIC_EXTRAS.items():
+            if key in msg.extra and not _parses(msg.extra[key], parse):
+                return f"malformed: {who} label {key}={msg.extra[key][:20]!r} is not a finite {parse.__name__}"
         return None
 
     def _phase_agents(self) -> list[int]:
-        """Who must answer now: the selected agents, or in CG phases those who sent g_i."""
-        return sorted(self.first) if self.cg is not None else self.selected
+        """Who must answer now: the selected agents, or those a later phase asked."""
+        return self.ask.agents if self.ask is not None else self.selected
 
     def missing(self) -> list[int]:
         return [a for a in self._phase_agents() if a not in self.received]
@@ -165,73 +180,64 @@ class FedServer:
 
     def close_phase(self) -> Envelope | RoundResult | None:
         """Aggregate what arrived. None: quorum not met, re-send ``self.broadcast``."""
-        if self.cg is None and len(self.received) < min(self.cfg.min_agents, len(self.selected)):
+        if self.phase == 0 and len(self.received) < min(self.cfg.min_agents, len(self.selected)):
             self.log(f"round {self.current_round}: {len(self.received)} of {len(self.selected)} agents "
                      f"answered, quorum is {self.cfg.min_agents}: re-broadcasting")
             self.downlink += self.broadcast.payload_bytes
             return None
         if self.missing():
-            self.log(f"round {self.current_round}: no answer from agent(s) {self.missing()}, going on without")
-        if self.cfg.algo == "fednpg-cg":
-            return self._cg_phase()
-        return self._finish(self._aggregate())
-
-    def _aggregate(self) -> tuple[np.ndarray, Step]:
-        rows = [self.received[a].rows for a in sorted(self.received)]
-        theta, algo, cfg = self.state.theta, self.cfg.algo, self.cfg
-        if algo == "fedppo":
-            return self.state.y, fedavg_delta(theta, [r[0] for r in rows])
-        if algo == "admm":
-            cache = self.state.y_agents
-            cache.update((a, self.received[a].rows[0]) for a in sorted(self.received))
-            y, g_sum = admm_direction([cache[a] for a in sorted(cache)]), np.sum([r[1] for r in rows], axis=0)
-        else:  # fednpg
-            y, g_sum = dense_direction([r[0] for r in rows], [r[1:] for r in rows]), np.sum([r[0] for r in rows], axis=0)
-        return y, trust_region_step(theta, y, g_sum, len(rows), cfg.delta, cfg.eta)
-
-    def _cg_phase(self) -> Envelope | RoundResult:
-        if self.cg is None:  # the g_i have arrived: start CG on mean(H_i) x = mean(g_i)
+            self.log(f"round {self.current_round}: no answer from agent(s) {self.missing()} "
+                     f"({self.expect_kind}), going on without")
+        if self.phase == 0:
             self.first = dict(self.received)
-            g_mean = np.mean([m.rows[0] for m in self.first.values()], axis=0)
-            self.cg = CGIteration(g_mean, iters=self.cfg.cg_iters, tol=self.cfg.cg_tol)
+            out: Outcome = self.strategy.first(self.state, self.first)
+        elif self.driver is self.strategy:
+            out = self.strategy.next(self.state, self.received, self.missing())
         else:
-            if self.missing():
-                self.log(f"round {self.current_round}: CG stopped at iteration {self.cg.iterations}: "
-                         f"the operator changed when agent(s) {self.missing()} dropped out")
-                return self._finish_cg()
-            self.cg.feed(np.mean([self.received[a].rows[0] for a in sorted(self.first)], axis=0))
-        p = self.cg.direction()
-        if p is None:
-            return self._finish_cg()
-        self.received = {}
-        self.expect_kind, self.expect_it = "fvp", str(self.cg.iterations)
-        return self._send(make("cgvec", self.cfg.algo, self.current_round, p, it=self.cg.iterations))
+            out = self.step_rule.next(self.received)
+        if isinstance(out, Direction):
+            self.direction, self.driver = out, self.step_rule
+            out = self.step_rule.begin(self.state.theta, out, sorted(self.first), self.current_round)
+        if isinstance(out, Ask):
+            self.phase += 1
+            self.ask, self.received = out, {}
+            self.expect_kind, self.expect_it, self.expect_width = out.reply_kind, out.it, out.width
+            return self._send(out.msg)
+        return self._finish(out)
 
-    def _finish_cg(self) -> RoundResult:
-        assert self.cg is not None
-        y = self.cg.x
-        g_sum = np.sum([m.rows[0] for m in self.first.values()], axis=0)
-        step = trust_region_step(self.state.theta, y, g_sum, len(self.first), self.cfg.delta, self.cfg.eta)
-        self.received = self.first  # metrics (returns, steps) come from the first phase
-        return self._finish((y, step), self.cg.iterations)
-
-    def _finish(self, result: tuple[np.ndarray, Step], cg_iterations: int = 0) -> RoundResult:
-        y, step = result
+    def _finish(self, step: Step) -> RoundResult:
         if step.skipped:
             self.log(f"round {self.current_round}: no step: {step.skipped}")
-        msgs = [self.received[a] for a in sorted(self.received)]  # arrival order must not matter
+        msgs = [self.first[a] for a in sorted(self.first)]  # arrival order must not matter
         eps = sum(int(m.extra.get("eps", 0)) for m in msgs)
         ret_sum = sum(float(m.extra["ret"]) * int(m.extra["eps"]) for m in msgs if "ret" in m.extra)
-        kls = [float(m.extra["kl"]) for m in msgs if "kl" in m.extra]
+        measured = math.isfinite(step.kl)  # the line search measured this step; else the agents' report
+        kl = step.kl if measured else _mean(msgs, "kl")
+        y = self.direction.y if self.direction is not None else self.state.y
         res = RoundResult(
-            round=self.current_round, theta=step.theta, y=y, participants=sorted(self.received),
+            round=self.current_round, theta=step.theta, y=y, participants=sorted(self.first),
             alpha=step.alpha, step_norm=step.norm(self.state.theta), skipped=step.skipped,
-            uplink_bytes={a: self.uplink[a] for a in sorted(self.received)}, downlink_bytes=self.downlink,
+            uplink_bytes={a: self.uplink[a] for a in sorted(self.first)}, downlink_bytes=self.downlink,
             mean_return=ret_sum / eps if eps else math.nan, episodes=eps,
             env_steps=sum(int(m.extra.get("steps", 0)) for m in msgs),
-            kl=float(np.mean(kls)) if kls else math.nan, cg_iterations=cg_iterations)
+            kl=kl, kl_round=self.current_round - (0 if measured else 1),
+            cg_iterations=self.direction.cg_iterations if self.direction is not None else 0,
+            gain=step.gain, ls_tries=step.tries, ls_fraction=step.fraction,
+            explained_variance=_mean(msgs, "ev"), saturation=_mean(msgs, "sat"))
         self.state.theta, self.state.y, self.state.used = step.theta, y, res.participants
         self.state.round = res.round
         self.state.rng_state = self.rng.bit_generator.state
         self._reset_round()
         return res
+
+
+def _mean(msgs: list[Envelope], key: str) -> float:
+    vals = [float(m.extra[key]) for m in msgs if key in m.extra]
+    return float(np.mean(vals)) if vals else math.nan
+
+
+def _parses(text: str, parse: type) -> bool:
+    try:
+        return math.isfinite(parse(text))
+    except (ValueError, OverflowError):
+        return False

@@ -16,12 +16,12 @@ def positive(name: str, value: Any, integer: bool = False) -> None:
         raise ConfigError(f"{name} must be {what}, got {value!r}")
 
 
-def in_range(name: str, value: Any, lo: float, hi: float, lo_open: bool = False) -> None:
+def in_range(name: str, value: Any, lo: float, hi: float, lo_open: bool = False, hi_open: bool = False) -> None:
     ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-    ok = ok and (value > lo if lo_open else value >= lo) and value <= hi
+    ok = ok and (value > lo if lo_open else value >= lo) and (value < hi if hi_open else value <= hi)
     if not ok:
-        bracket = "(" if lo_open else "["
-        raise ConfigError(f"{name} must be in {bracket}{lo}, {hi}], got {value!r}")
+        raise ConfigError(f"{name} must be in {'(' if lo_open else '['}{lo}, {hi}{')' if hi_open else ']'}, "
+                          f"got {value!r}")
 
 
 def one_of(name: str, value: Any, choices: tuple[str, ...]) -> None:

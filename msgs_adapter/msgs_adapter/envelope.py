@@ -5,6 +5,9 @@ speak (and validate) exactly the same protocol. The label travels in
 ``layout.dim[0].label`` of a Float64MultiArray, e.g.
 
     fednpg/1 kind=update algo=admm round=17 agent=3 d=4868
+
+``d`` is the width of every payload row: the policy's dimension for vector kinds, the
+number of scalars for the line search's (``curv``: 1, ``trial``/``lsgain``: the steps tried).
 """
 from __future__ import annotations
 
@@ -25,8 +28,14 @@ KIND_ROWS: dict[str, int | None] = {
     "cgvec": 1,    # FedNPG-CG server -> agents: the CG search vector v
     "fvp": 1,      # FedNPG-CG agent -> server: H_i v
     "delta": 1,    # FedPPO agent -> server: theta_i - theta
+    # the trust-region safeguard of every NPG algorithm (docs/algorithm.md, "step rule"):
+    "probe": 1,    # server -> agents: the candidate direction y (d wide)
+    "curv": 1,     # agent -> server: y^T (H_i + damping I) y (1 wide)
+    "trial": 1,    # server -> agents: the step lengths s_j to try along y (n wide)
+    "lsgain": 2,   # agent -> server: surrogate gains, then mean KLs, at each s_j (n wide)
 }
-AGENT_KINDS = frozenset({"update", "hessian", "grad", "fvp", "delta"})
+AGENT_KINDS = frozenset({"update", "hessian", "grad", "fvp", "delta", "curv", "lsgain"})
+MAX_TRIALS = 64    # widest trial an agent evaluates (the server's ls_steps is at most this)
 
 
 class EnvelopeError(ValueError):

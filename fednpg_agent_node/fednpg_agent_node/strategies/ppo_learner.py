@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from .policy import GaussianPolicy
+from ..policy import GaussianPolicy
 
 
 class PPOLearner:

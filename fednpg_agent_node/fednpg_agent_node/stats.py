@@ -1,0 +1,42 @@
+"""Running mean and variance as (count, mean, M2), mergeable across agents.
+
+The parallel-variance formula (Chan et al.) is what SB3's RunningMeanStd.combine and
+baselines' MPI running mean use: merging the moments of two sample sets gives exactly the
+moments of their union, so the merge order only changes rounding.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class Moments:
+    count: float
+    mean: np.ndarray
+    m2: np.ndarray       # sum of squared deviations from the mean
+
+    @classmethod
+    def empty(cls, shape: tuple[int, ...] = ()) -> "Moments":
+        return cls(0.0, np.zeros(shape), np.zeros(shape))
+
+    @classmethod
+    def of(cls, x: np.ndarray) -> "Moments":
+        """Moments of the samples along axis 0."""
+        mean = x.mean(axis=0)
+        return cls(float(len(x)), mean, ((x - mean) ** 2).sum(axis=0))
+
+    def merge(self, other: "Moments") -> "Moments":
+        n = self.count + other.count
+        if n == 0:
+            return Moments(0.0, self.mean.copy(), self.m2.copy())
+        delta = other.mean - self.mean
+        mean = self.mean + delta * (other.count / n)
+        m2 = self.m2 + other.m2 + delta * delta * (self.count * other.count / n)
+        return Moments(n, mean, m2)
+
+    @property
+    def std(self) -> np.ndarray:
+        var = self.m2 / self.count if self.count > 0 else np.ones_like(self.m2)
+        return np.sqrt(var + 1e-8)

@@ -1,0 +1,38 @@
+"""What one algorithm's agent half must do; the registry is in ``__init__``."""
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+from msgs_adapter.envelope import Envelope, EnvelopeError
+
+from ..config import AgentConfig
+from ..local_problem import LocalProblem
+from ..policy import GaussianPolicy
+
+
+class AgentStrategy:
+    """An algorithm's local step: the first uplink of a round, and any later phase it owns.
+
+    The round's rollout, critic and advantages are done before (``collect.py``), and the
+    line-search phases are every NPG algorithm's alike (``agent.py``), so a strategy
+    holds only what differs between algorithms.
+    """
+
+    uplink_kind = ""
+
+    def __init__(self, cfg: AgentConfig, policy: GaussianPolicy, seed: int, log: Callable[[str], None]):
+        self.cfg, self.policy, self.log = cfg, policy, log
+        self.cg_iterations = 0
+
+    def observe(self, agent: int, msg: Envelope) -> None:
+        """Every global broadcast, whether or not this agent is selected (ADMM's dual step)."""
+
+    def uplink(self, agent: int, rnd: int, prob: LocalProblem, theta: np.ndarray, y: np.ndarray,
+               extra: dict) -> Envelope:
+        raise NotImplementedError
+
+    def answer(self, agent: int, msg: Envelope, prob: LocalProblem) -> Envelope:
+        """A later broadcast of the round (distributed CG's vectors)."""
+        raise EnvelopeError(f"algo={self.cfg.algo} agents do not take kind={msg.kind} messages")
