@@ -44,8 +44,20 @@ def group_runs(runs: list[Path]) -> dict[str, list[Path]]:
     return groups
 
 
+# Student's t 97.5% quantiles for 1..30 degrees of freedom: with 3 seeds the 95% interval of
+# the mean is 4.30 standard errors wide each side, not 1.96.
+T975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160, 2.145,
+        2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056, 2.052, 2.048,
+        2.045, 2.042)
+
+
+def t975(n: int) -> float:
+    """The t quantile for a 95% interval of a mean of ``n`` samples (normal beyond 31)."""
+    return T975[n - 2] if 2 <= n <= len(T975) + 1 else 1.96
+
+
 def band(curves: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Mean and 95% normal-approximation interval over seeds, on the shortest common length."""
+    """Mean and 95% t-interval of the mean over seeds, on the shortest common length."""
     n = min(len(c) for c in curves)
     stack = np.vstack([c[:n] for c in curves])
     with warnings.catch_warnings():
@@ -55,7 +67,7 @@ def band(curves: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         return mean, mean, mean
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-        half = 1.96 * np.nanstd(stack, axis=0, ddof=1) / np.sqrt(len(curves))
+        half = t975(len(curves)) * np.nanstd(stack, axis=0, ddof=1) / np.sqrt(len(curves))
     return mean, mean - half, mean + half
 
 
