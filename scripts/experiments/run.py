@@ -54,6 +54,7 @@ import yaml
 
 from fednpg.cli import _key_value
 from fednpg.config import ALL_KEYS, RunConfig, from_dict, load_yaml
+from fednpg.diagnostics import FINAL_SHARE, final, step_diagnostics
 from fednpg.plot import plot_runs, read_metrics
 from fednpg.runs import read_config
 from msgs_adapter.checks import ConfigError
@@ -76,7 +77,6 @@ COST_S: dict[str, tuple[int, dict[str, float]]] = {
     "Humanoid": (512, {"admm": 1.3, "fednpg-cg": 1.3, "fedppo": 2.1}),
 }
 STARTUP_S = 3.0  # importing torch, gymnasium and MuJoCo and building the agents, per run
-FINAL_SHARE = 0.1  # final reward: mean over the last 10% of rounds
 
 
 @dataclass
@@ -392,9 +392,7 @@ def execute(todo: list[Run], jobs: int, root: Path, on_finished: Callable[[Run],
 # ---- summary -----------------------------------------------------------------------------------------
 def final_reward(metrics: dict[str, np.ndarray]) -> float:
     """Mean of ``mean_return`` over the last 10% of rounds (rounds without a finished episode skipped)."""
-    ret = metrics["mean_return"]
-    tail = ret[-max(1, round(FINAL_SHARE * len(ret))):]
-    return float(np.nanmean(tail)) if np.isfinite(tail).any() else math.nan
+    return final(metrics["mean_return"])
 
 
 def paper_value(exp: Experiment, cfg: RunConfig) -> dict[str, float] | None:
@@ -435,6 +433,7 @@ def summarize(exp: Experiment, runs: list[Run], budget: str, exp_dir: Path) -> d
             "uplink_bytes_per_agent_per_round": float(np.mean([m["uplink_bytes_per_agent"].mean() for m in metrics]))
             if metrics else None,
             "wall_time_s_per_run": float(np.mean([m["wall_time_s"][-1] for m in metrics])) if metrics else None,
+            "steps": step_diagnostics(metrics, planned[0].cfg.server.delta),
             "paper": paper_value(exp, planned[0].cfg),
             "runs": [str(r.entry) for r in members],
         })
@@ -462,15 +461,19 @@ def summary_md(s: dict[str, Any]) -> str:
     if s["paper"].get("source"):
         claim = f" Claim: {s['paper']['claim']}" if s["paper"].get("claim") else ""
         lines += [f"Paper: {s['paper']['source']}.{claim}", ""]
-    lines += ["| config | final reward | seeds | iterations | paper | uplink B / agent / round | wall s / run |",
-              "|---|---|---|---|---|---|---|"]
+    lines += ["| config | final reward | seeds | iterations | paper | uplink B / agent / round | wall s / run | "
+              "KL <= 1.5 delta | max KL | no step |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
     for c in s["configs"]:
         paper = _pm(c["paper"]["mean"], c["paper"]["std"]) if c["paper"] else "-"
         seeds = f"{len(c['seeds'])}" + (f" of {c['seeds_planned']}" if len(c["seeds"]) < c["seeds_planned"] else "")
         iters = "/".join(map(str, c["iterations"])) or "not yet run"
         up, wall = (f"{x:,.0f}" if x is not None else "-"
                     for x in (c["uplink_bytes_per_agent_per_round"], c["wall_time_s_per_run"]))
-        lines.append(f"| {c['config']} | {_pm(c['mean'], c['std'])} | {seeds} | {iters} | {paper} | {up} | {wall} |")
+        st = c.get("steps") or {}
+        kl = (f"{100 * st['kl_within_1.5delta']:.1f}% | {st['kl_max']:.3g} | {100 * st['no_step_share']:.1f}%"
+              if st.get("kl_max") is not None else "- | - | -")
+        lines.append(f"| {c['config']} | {_pm(c['mean'], c['std'])} | {seeds} | {iters} | {paper} | {up} | {wall} | {kl} |")
     lines += [""] + [f"![{p}]({p})" for p in s["plots"]]
     return "\n".join(lines) + "\n"
 
