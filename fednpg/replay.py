@@ -29,7 +29,9 @@ Design choices a user may want to know:
 - The line search is replayed too: its probe (y) and trial (the step lengths) broadcasts
   are recomputed from the logged replies, and the accepted step shows in the next
   broadcast's theta, so a server that accepted or rejected a step against the agents'
-  reported KL and gain diverges there.
+  reported KL and gain diverges there. A curvature reply logged but not named in the
+  trial's ``agents=`` came after the server moved on: it is a note, not used. A gain
+  reply that came after the round closed cannot be told apart yet (as with late updates).
 - ``delta``, ``eta``, the step rule, the algorithm and the selection seed come from
   config.yaml (default: next to the log). admm, fednpg, fednpg-cg and fedppo are all replayed.
 """
@@ -96,7 +98,9 @@ def load_server_config(log: str | Path, config: str | Path | None) -> tuple[Serv
     except (OSError, yaml.YAMLError) as err:
         hint = "" if config else " (pass --config)"
         raise LogError(f"cannot read config {path}: {getattr(err, 'strerror', None) or err}{hint}") from None
-    run = from_dict(doc.get("settings", doc) if isinstance(doc, dict) else {})
+    settings = dict(doc.get("settings", doc)) if isinstance(doc, dict) else {}
+    settings.setdefault("step", "paper")  # written before the line search existed: Algorithm 1's step
+    run = from_dict(settings)
     return run.server, list(range(run.agents))
 
 
@@ -164,8 +168,18 @@ class Replayer:
         assert srv is not None
         phase: tuple[str, str | None] = (srv.expect_kind, None)
         used: set[int] = set()
+        trial = next((b for b in broadcasts if b.kind == "trial"), None)
         while True:
-            self._offer(k, [(i, u) for i, u in enumerate(updates) if (u.kind, _it(u)) == phase], used)
+            items = [(i, u) for i, u in enumerate(updates) if (u.kind, _it(u)) == phase]
+            if phase[0] == "curv" and trial is not None:  # the trial names whose curvature was in time
+                named = set(trial.extra.get("agents", "").split(","))
+                for i, u in items:
+                    if str(u.agent) not in named:
+                        used.add(i)
+                        self.problem(Problem(k, "note", "curv logged, but after the server's trial (late)",
+                                             u.agent, fatal=False))
+                items = [(i, u) for i, u in items if str(u.agent) in named]
+            self._offer(k, items, used)
             for a in srv.missing():
                 self.problem(Problem(k, "missing", f"asked, but no {phase[0]} of it is in the log", a,
                                      fatal=False))
@@ -185,7 +199,7 @@ class Replayer:
             recorded = [b for b in broadcasts if b.kind == out.kind and b.extra.get("it") == it]
             if not recorded:
                 self.problem(Problem(k, "incomplete", f"{what} is not in the log"))
-            for b in recorded:
+            for b in recorded if not self.unheard else []:  # y is not known yet (see the docstring)
                 self._compare(k, b, list(out.rows), what)
             self.report.broadcasts += len(recorded)
             phase = (srv.expect_kind, srv.expect_it)

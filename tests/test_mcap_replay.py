@@ -193,3 +193,39 @@ def _messages(log):
     with open(log, "rb") as f:
         return [(c.topic, s.name, m.log_time, m.publish_time, m.data)
                 for s, c, m in make_reader(f).iter_messages(log_time_order=False)]
+
+
+def test_a_log_that_starts_after_round_1_passes_under_selection(tmp_path):
+    """y is unknown until every agent has been heard: neither the globals nor the probes
+    (which carry y) can be checked before; afterwards they must fit."""
+    log = synthetic_run(tmp_path / "r", "admm", rounds=8, agents=3, fraction=0.67, d=D)
+    late = tamper(tmp_path, log, lambda m: [x for x in m if int(label_of(x[-1])["round"]) > 2])
+    report = run_replay(late)
+    assert report.passed, summary(report)
+    assert report.rounds >= 5
+
+
+def test_a_curvature_reply_after_the_trial_is_a_note_not_a_divergence(tmp_path):
+    """A curv the server rejected as late (it had sent its trial) is logged too; the trial's
+    agents= says it was not used."""
+    log = synthetic_run(tmp_path / "r", "admm", rounds=3, d=D)
+
+    def edit(msgs):
+        i = next(i for i in updates(msgs, rnd=2, agent=0) if from_cdr(msgs[i][-1]).kind == "curv")
+        j = next(j for j, x in enumerate(msgs) if from_cdr(x[-1]).kind == "trial" and label_of(x[-1])["round"] == "2")
+        late = msgs[i]
+        trial = from_cdr(msgs[j][-1])
+        # the server went on without agent 0's curvature: its trial names only 1 and 2
+        rows = [np.mean([from_cdr(msgs[k][-1]).rows[0, 0] for k in updates(msgs, rnd=2)
+                         if from_cdr(msgs[k][-1]).kind == "curv" and k != i])]
+        steps = np.sqrt(2 * 0.01 / rows[0]) * 0.8 ** np.arange(10)
+        msgs[j] = (*msgs[j][:-1], cdr(make("trial", "admm", 2, steps, agents="1,2")))
+        assert trial.extra["agents"] == "0,1,2"
+        out = [x for k, x in enumerate(msgs) if k != i]
+        return out[:j] + [late] + out[j:]  # logged after the trial
+
+    report = run_replay(tamper(tmp_path, log, edit))
+    notes = [p for p in report.problems if p.what == "note"]
+    assert any(p.agent == 0 and "after the server's trial" in p.detail for p in notes), summary(report)
+    assert not [p for p in report.problems if p.what in ("divergence", "injected") and p.round == 2 and
+                "trial" in p.detail], summary(report)

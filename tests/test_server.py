@@ -292,7 +292,7 @@ def test_line_search_goes_on_without_stragglers_and_never_waits_for_ever():
     assert any("no answer from agent(s) [0, 2] (curv)" in line for line in log)
     assert srv.offer(make("lsgain", "admm", 1, [np.ones(10), np.zeros(10)], agent=0)).startswith("not selected")
     res = srv.close_phase()  # and nobody answered the trial
-    assert np.array_equal(res.theta, np.zeros(D)) and "no trial reply" in res.skipped
+    assert np.array_equal(res.theta, np.zeros(D)) and "0 trial replies" in res.skipped
     assert srv.open_round().round == 2
 
 
@@ -321,3 +321,47 @@ def test_a_label_value_that_does_not_parse_is_rejected_not_a_crash(key, value):
     msg = make("update", "admm", 1, [np.ones(D), np.ones(D)], agent=0, **{key: value})
     assert srv.offer(msg).startswith("malformed")
     assert srv.state.rejected["malformed"] == 1
+
+
+def test_one_agent_cannot_dictate_the_step():
+    """A curvature or KL no honest batch can give is rejected; and the line search needs
+    the quorum in every phase, not only in the first."""
+    srv, _ = ls_server(agents=(0, 1), min_agents=2)
+    srv.open_round()
+    to_probe(srv, [np.ones(D)] * 2, [np.ones(D)] * 2)
+    assert srv.offer(make("curv", "admm", 1, np.array([-1e-4]), agent=1)).startswith("malformed")
+    assert srv.offer(make("curv", "admm", 1, np.array([1e-4]), agent=0)) is None
+    res = srv.close_phase()  # agent 1's answer never counted: one reply, quorum 2
+    assert isinstance(res, RoundResult) and res.alpha == 0.0 and "quorum 2" in res.skipped
+    srv.open_round()
+    to_probe(srv, [np.ones(D)] * 2, [np.ones(D)] * 2, rnd=2)
+    for a in (0, 1):
+        srv.offer(make("curv", "admm", 2, np.array([1.0]), agent=a))
+    srv.close_phase()
+    assert srv.offer(make("lsgain", "admm", 2, [np.ones(10), -np.ones(10)], agent=1)).startswith("malformed")
+
+
+def test_a_non_finite_direction_takes_no_step_and_keeps_y():
+    """A singular mean H (dense FedNPG gives NaN on purpose) must not reach the wire."""
+    srv, log = ls_server(algo="fednpg", agents=(0,))
+    srv.open_round()
+    srv.offer(make("hessian", "fednpg", 1, [np.ones((1, D)), np.zeros((D, D))], agent=0))
+    res = srv.close_phase()
+    assert isinstance(res, RoundResult) and "not finite" in res.skipped
+    assert np.array_equal(res.theta, np.zeros(D)) and np.array_equal(res.y, np.zeros(D))
+    assert np.isfinite(srv.open_round().rows).all()
+
+
+def test_resuming_into_an_older_metrics_file_keeps_its_rows_under_todays_columns(tmp_path):
+    from fednpg_server_node.run_log import COLUMNS, RunRecorder
+    (tmp_path / "metrics.csv").write_text("round,wall_time_s,env_steps,mean_return\n1,0.5,30,2.0\n")
+    srv, _ = server()
+    srv.state.round = 1
+    rec = RunRecorder(tmp_path, keep_checkpoints=1, meta={}, append=True)
+    srv.open_round()
+    for a in range(3):
+        srv.offer(update(a, 2, np.ones(D), np.ones(D)))
+    rec.record(srv.close_phase(), srv)
+    rec.close()
+    lines = (tmp_path / "metrics.csv").read_text().splitlines()
+    assert lines[0] == ",".join(COLUMNS) and lines[1].startswith("1,0.5,30,2.0,") and lines[2].startswith("2,")

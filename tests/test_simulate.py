@@ -74,8 +74,11 @@ def test_fednpg_and_distributed_cg_give_the_same_updates():
     assert not np.allclose(thetas["fednpg"][0], thetas["fednpg"][2])
 
 
-def test_selection_runs_with_fewer_participants(tmp_path):
-    res = simulate(from_dict({**SMALL, "agents": 4, "fraction": 0.5, "iterations": 4}), tmp_path / "s", progress=False)
+@pytest.mark.parametrize("algo", ["admm", "fednpg-cg"])
+def test_selection_runs_with_fewer_participants(tmp_path, algo):
+    """The later phases (CG vectors, line search) name who must answer: the others keep still."""
+    res = simulate(from_dict({**SMALL, "agents": 4, "fraction": 0.5, "iterations": 4, "algo": algo, "cg_iters": 3}),
+                   tmp_path / "s", progress=False)
     assert all(len(r.participants) == 2 for r in res)
     assert len({tuple(r.participants) for r in res}) > 1
 

@@ -36,7 +36,7 @@ class AgentConfig:
     cg_tol: float = 1e-10
     normalize_adv: bool = True
     mean_output: str = "linear"   # the Gaussian mean's output function: linear | tanh
-    critic_lr: float = 1e-3       # sb3-contrib TRPO's critic: 10 epochs of 128 at 1e-3
+    critic_lr: float = 1e-3       # sb3-contrib TRPO's schedule: 10 epochs of 128 at 1e-3
     critic_epochs: int = 10
     critic_minibatch: int = 128
     critic_normalize_targets: bool = True

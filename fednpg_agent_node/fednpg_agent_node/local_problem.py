@@ -44,7 +44,8 @@ class LocalProblem:
         """Surrogate gain and mean KL(pi_theta || pi_theta+s v) on this batch, for each s in ``steps``.
 
         The gain is mean_t (ratio_t - 1) A_t, TRPO's importance-sampled improvement of the
-        surrogate over theta (where it is mean_t A_t).
+        surrogate over theta (where it is mean_t A_t). A step so long that the ratio
+        overflows is reported as one no rule accepts (gain -1e300, KL 1e300), never as NaN.
         """
         if self._logp is None:
             with torch.no_grad():
@@ -57,6 +58,8 @@ class LocalProblem:
                 ratio = torch.exp(self.policy.log_prob(cand, self.obs, self.act) - self._logp)
                 gains[j] = float(((ratio - 1.0) * self.adv).mean())
                 kls[j] = float(self.policy.kl(base, cand, self.obs))
+        bad = ~(np.isfinite(gains) & np.isfinite(kls))
+        gains[bad], kls[bad] = -1e300, 1e300
         return gains, kls
 
     def kl_to(self, theta_new: np.ndarray) -> float:

@@ -6,8 +6,6 @@ from dataclasses import dataclass
 from msgs_adapter.checks import ConfigError, in_range, one_of, positive
 from msgs_adapter.envelope import MAX_TRIALS
 
-STEP_RULES = ("linesearch", "paper")
-
 
 @dataclass
 class ServerConfig:
@@ -25,9 +23,10 @@ class ServerConfig:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        from .strategies import SERVER_STRATEGIES  # the strategies import this module
+        from .step_rule import STEP_RULES  # both import this module
+        from .strategies import SERVER_STRATEGIES
         one_of("algo", self.algo, tuple(SERVER_STRATEGIES))
-        one_of("step", self.step, STEP_RULES)
+        one_of("step", self.step, tuple(STEP_RULES))
         in_range("ls_backtrack", self.ls_backtrack, 0.0, 1.0, lo_open=True, hi_open=True)
         positive("ls_steps", self.ls_steps, integer=True)
         if self.ls_steps > MAX_TRIALS:

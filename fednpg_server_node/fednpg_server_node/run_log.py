@@ -35,10 +35,18 @@ class RunRecorder:
         self.keep, self.meta = keep_checkpoints, meta
         (self.out / "checkpoints").mkdir(parents=True, exist_ok=True)
         path = self.out / "metrics.csv"
-        previous = []
+        previous, header = [], COLUMNS
         if append and path.exists():
             with open(path) as f:
-                previous = list(csv.DictReader(f))
+                reader = csv.DictReader(f)
+                previous, header = list(reader), reader.fieldnames or COLUMNS
+        if previous and header != COLUMNS:  # written by an older version: same rows, today's columns
+            tmp = path.with_name(path.name + ".tmp")
+            with open(tmp, "w", newline="") as f:
+                w = csv.DictWriter(f, COLUMNS, restval="", extrasaction="ignore")
+                w.writeheader()
+                w.writerows(previous)
+            tmp.replace(path)
         self._file = open(path, "a" if previous else "w", newline="")
         self._csv = csv.writer(self._file)
         if not previous:

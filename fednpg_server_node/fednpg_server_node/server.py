@@ -3,7 +3,9 @@
 A driver (the in-process simulator, or the ROS server node) calls ``open_round()`` and
 sends the broadcast it returns, feeds every arriving Envelope to ``offer()``, and calls
 ``close_phase()`` once ``phase_complete()`` or its deadline passes. ``close_phase()``
-returns the next broadcast of the same round (distributed CG) or the RoundResult.
+returns the next broadcast of the same round (a distributed-CG vector, a line-search
+probe or trial) or the RoundResult. The algorithm's strategy (``strategies/``) and the
+step rule (``step_rule.py``) decide what each phase's replies become.
 """
 from __future__ import annotations
 
@@ -23,6 +25,16 @@ from .strategies import SERVER_STRATEGIES, Ask, Direction, Outcome
 
 # Label values the server reads from a round's first-phase messages, and how they must parse.
 NUMERIC_EXTRAS: dict[str, type] = {"eps": int, "steps": int, "ret": float, "kl": float, "ev": float, "sat": float}
+
+
+def _implausible(msg: Envelope) -> str | None:
+    """Line-search replies no honest agent can send: a curvature y^T (H_i + damping) y or a
+    KL that is not positive would let one agent talk the server into any step length."""
+    if msg.kind == "curv" and not msg.rows[0, 0] > 0.0:
+        return f"curvature {msg.rows[0, 0]:.3g} is not positive"
+    if msg.kind == "lsgain" and (msg.rows[1] < 0.0).any():
+        return "a KL is negative"
+    return None
 
 
 @dataclass
@@ -166,7 +178,8 @@ class FedServer:
         for key, parse in NUMERIC_EXTRAS.items():
             if key in msg.extra and not _parses(msg.extra[key], parse):
                 return f"malformed: {who} label {key}={msg.extra[key][:20]!r} is not a finite {parse.__name__}"
-        return None
+        bad = _implausible(msg)
+        return f"malformed: {who}: {bad}" if bad else None
 
     def _phase_agents(self) -> list[int]:
         """Who must answer now: the selected agents, or those a later phase asked."""
@@ -195,9 +208,12 @@ class FedServer:
             out = self.strategy.next(self.state, self.received, self.missing())
         else:
             out = self.step_rule.next(self.received)
-        if isinstance(out, Direction):
+        if isinstance(out, Direction) and not np.isfinite(out.y).all():
+            out = Step(self.state.theta.copy(), 0.0, "the direction y is not finite (singular H, or an overflow)")
+        elif isinstance(out, Direction):
             self.direction, self.driver = out, self.step_rule
-            out = self.step_rule.begin(self.state.theta, out, sorted(self.first), self.current_round)
+            asked = out.agents if out.agents is not None else sorted(self.first)
+            out = self.step_rule.begin(self.state.theta, out, asked, self.current_round)
         if isinstance(out, Ask):
             self.phase += 1
             self.ask, self.received = out, {}
@@ -210,7 +226,7 @@ class FedServer:
             self.log(f"round {self.current_round}: no step: {step.skipped}")
         msgs = [self.first[a] for a in sorted(self.first)]  # arrival order must not matter
         eps = sum(int(m.extra.get("eps", 0)) for m in msgs)
-        ret_sum = sum(float(m.extra["ret"]) * int(m.extra["eps"]) for m in msgs if "ret" in m.extra)
+        ret_sum = sum(float(m.extra["ret"]) * int(m.extra.get("eps", 0)) for m in msgs if "ret" in m.extra)
         measured = math.isfinite(step.kl)  # the line search measured this step; else the agents' report
         kl = step.kl if measured else _mean(msgs, "kl")
         y = self.direction.y if self.direction is not None else self.state.y

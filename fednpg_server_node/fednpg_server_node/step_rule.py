@@ -8,10 +8,11 @@ under agent selection the curvature y meets was measured at 5x the estimate.
 search"): the server asks every participant for the real curvature of y on its batch,
 c_i = y^T (H_i + damping I) y, takes s_max = eta sqrt(2 delta / mean c_i), then asks for
 the surrogate gain and mean KL at s_max x backtrack^j, j < ls_steps, and keeps the largest
-step with KL <= ls_kl_factor x delta and a positive gain (OpenAI baselines' TRPO rule;
-sb3-contrib's shrinks by 0.8 ten times). With one agent and exact CG it is TRPO. The
-uplink stays O(d): 1 + 2 x ls_steps scalars per agent. An agent that does not answer
-by the deadline is left out of the means; if nobody answers, theta stays.
+step with KL <= ls_kl_factor x delta and a positive gain: TRPO's step length and
+sb3-contrib's 0.8 x 10 schedule, with OpenAI baselines' acceptance (sb3-contrib accepts
+KL < delta). The uplink stays O(d): 1 + 2 x ls_steps scalars per agent. An agent that
+does not answer by the deadline is left out of the means; with fewer answers than the
+quorum (``min_agents``), theta stays, so one batch alone never decides a federated step.
 """
 from __future__ import annotations
 
@@ -42,15 +43,16 @@ class LineSearch:
         self.cfg = cfg
 
     def begin(self, theta: np.ndarray, d: Direction, agents: list[int], rnd: int) -> Outcome:
-        self.theta, self.y, self.round = theta, d.y, rnd
+        self.theta, self.y, self.round, self.asked = theta, d.y, rnd, agents
         self.steps: np.ndarray | None = None
         return Ask(make("probe", self.cfg.algo, rnd, d.y, agents=_ids(agents)), "curv", agents, 1)
 
     def next(self, received: dict[int, Envelope]) -> Outcome:
         ids = sorted(received)
-        if not ids:
+        if len(ids) < min(self.cfg.min_agents, len(self.asked)) or not ids:
             stage = "curvature" if self.steps is None else "trial"
-            return self._stay(f"line search: no {stage} reply by the deadline")
+            return self._stay(f"line search: {len(ids)} {stage} repl{'y' if len(ids) == 1 else 'ies'} by the "
+                              f"deadline, of {len(self.asked)} asked (quorum {self.cfg.min_agents})")
         if self.steps is None:
             return self._trial(ids, float(np.mean([received[a].rows[0, 0] for a in ids])))
         gains = np.mean([received[a].rows[0] for a in ids], axis=0)
@@ -69,6 +71,7 @@ class LineSearch:
             return self._stay(f"line search: curvature y^T H y = {c:.3g} is not positive")
         s_max = self.cfg.eta * math.sqrt(2.0 * self.cfg.delta / c)
         self.steps = s_max * self.cfg.ls_backtrack ** np.arange(self.cfg.ls_steps)
+        self.asked = ids
         return Ask(make("trial", self.cfg.algo, self.round, self.steps, agents=_ids(ids)), "lsgain", ids,
                    self.cfg.ls_steps)
 

@@ -33,6 +33,7 @@ class Direction:
     g_sum: np.ndarray          # sum of this round's g_i
     n: int                     # how many g_i
     cg_iterations: int = 0
+    agents: list[int] | None = None   # who the step rule asks (default: the round's participants)
 
 
 Outcome = Ask | Direction | Step

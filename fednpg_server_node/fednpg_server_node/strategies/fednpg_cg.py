@@ -24,6 +24,7 @@ class DistributedCGServer(ServerStrategy):
         if missing:
             self.log(f"round {self.round}: CG stopped at iteration {self.cg.iterations}: "
                      f"the operator changed when agent(s) {missing} dropped out")
+            self.agents = [a for a in self.agents if a not in missing]
             return self._done()
         self.cg.feed(np.mean([received[a].rows[0] for a in self.agents], axis=0))
         return self._ask()
@@ -33,7 +34,8 @@ class DistributedCGServer(ServerStrategy):
         if p is None:
             return self._done()
         it = str(self.cg.iterations)
-        return Ask(make("cgvec", self.cfg.algo, self.round, p, it=it), "fvp", self.agents, p.size, it)
+        return Ask(make("cgvec", self.cfg.algo, self.round, p, it=it, agents=",".join(map(str, self.agents))),
+                   "fvp", self.agents, p.size, it)
 
     def _done(self) -> Direction:
-        return Direction(self.cg.x, self.g_sum, len(self.agents), self.cg.iterations)
+        return Direction(self.cg.x, self.g_sum, len(self.agents), self.cg.iterations, list(self.agents))
