@@ -20,7 +20,6 @@ class LocalProblem:
         self.adv = torch.from_numpy(np.ascontiguousarray(adv))
         self.damping = damping
         self._fisher: FisherOperator | None = None
-        self._logp: torch.Tensor | None = None
 
     def gradient(self) -> np.ndarray:
         """g_i = mean_t grad log pi(a_t|s_t) A_t (per-sample mean, as in TRPO/SB3)."""
@@ -44,20 +43,23 @@ class LocalProblem:
         """Surrogate gain and mean KL(pi_theta || pi_theta+s v) on this batch, for each s in ``steps``.
 
         The gain is mean_t (ratio_t - 1) A_t, TRPO's importance-sampled improvement of the
-        surrogate over theta (where it is mean_t A_t). A step so long that the ratio
-        overflows is reported as one no rule accepts (gain -1e300, KL 1e300), never as NaN.
+        surrogate over theta (where it is mean_t A_t). In numpy, as the rollouts: ten
+        candidates cost less than one critic epoch. A step so long that the ratio overflows
+        is reported as one no rule accepts (gain -1e300, KL 1e300), never as NaN.
         """
-        if self._logp is None:
-            with torch.no_grad():
-                self._logp = self.policy.log_prob(torch.from_numpy(self.theta), self.obs, self.act)
+        a_dim = self.policy.spec.act_dim
+        obs, act, adv = self.obs.numpy(), self.act.numpy(), self.adv.numpy()
+        mu0, ls0 = self.fisher.mean, self.theta[-a_dim:]
+        logp0 = -0.5 * (((act - mu0) * np.exp(-ls0)) ** 2).sum(axis=1) - ls0.sum()
         gains, kls = np.empty(len(steps)), np.empty(len(steps))
-        base, direction = torch.from_numpy(self.theta), torch.from_numpy(v)
-        with torch.no_grad():
+        with np.errstate(over="ignore", invalid="ignore"):
             for j, s in enumerate(steps):
-                cand = base + float(s) * direction
-                ratio = torch.exp(self.policy.log_prob(cand, self.obs, self.act) - self._logp)
-                gains[j] = float(((ratio - 1.0) * self.adv).mean())
-                kls[j] = float(self.policy.kl(base, cand, self.obs))
+                cand = self.theta + float(s) * v
+                mu, ls = self.policy.numpy_mean(cand, obs), cand[-a_dim:]
+                logp = -0.5 * (((act - mu) * np.exp(-ls)) ** 2).sum(axis=1) - ls.sum()
+                gains[j] = float(((np.exp(logp - logp0) - 1.0) * adv).mean())
+                per_dim = ls - ls0 + (np.exp(2 * ls0) + (mu0 - mu) ** 2) / (2 * np.exp(2 * ls)) - 0.5
+                kls[j] = float(per_dim.sum(axis=1).mean())
         bad = ~(np.isfinite(gains) & np.isfinite(kls))
         gains[bad], kls[bad] = -1e300, 1e300
         return gains, kls

@@ -136,9 +136,11 @@ class GaussianPolicy:
         per_dim = ls - ls0 + (var0 + (mu0 - mu) ** 2) / (2 * var) - 0.5
         return per_dim.sum(-1).mean()
 
-    # ---- numpy, one observation, for rollouts --------------------------------------
+    # ---- numpy: one observation (rollouts) or a batch (the line search) ------------------
     def numpy_mean(self, theta: np.ndarray, obs: np.ndarray) -> np.ndarray:
+        """Action mean(s) for one observation (obs_dim,) or a batch (B, obs_dim)."""
         x = obs
         for (ws, bs), (o, i), act in zip(self._slices, self._shapes, self._acts):
-            x = act.numpy(theta[ws].reshape(o, i) @ x + theta[bs])
+            w = theta[ws].reshape(o, i)
+            x = act.numpy((w @ x if x.ndim == 1 else x @ w.T) + theta[bs])
         return x
