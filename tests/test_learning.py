@@ -45,3 +45,19 @@ def test_no_late_divergence_over_200_rounds(settings):
     kls = np.array(kls)
     assert np.mean(kls <= 1.5 * cfg.server.delta) >= 0.99, np.sort(kls)[-5:]
     assert max(norms) < 1.6 * norms[0], (norms[0], max(norms))
+
+
+@pytest.mark.parametrize("warm", [False, pytest.param(True, marks=pytest.mark.xfail(strict=True, reason=(
+    "CG warm-started at y_i: ||theta|| drifts (measured 16.7 -> 18.1 by round 120, 20.0 by 300)")))],
+    ids=["cg-from-zero", "cg-warm-start"])
+def test_admm_weights_do_not_drift_where_the_batch_cannot_see(warm):
+    """Hopper, N = 1, T = 256: TRPO's ||theta|| stays at 16.7-17.2 over 300 rounds; ADMM's
+    must too. A warm-started local CG reaches the exact solve in low-curvature directions,
+    which the batch's KL hardly constrains, and the weights grow without bound (over 2,000
+    rounds at T = 1,024: 17 -> 117, and the return fell from 2,200 to 234)."""
+    cfg = from_dict({"env": "Hopper-v4", "agents": 1, "seed": 0, "steps": 256, "cg_warm_start": warm})
+    agents, server = build(cfg)
+    start = np.linalg.norm(server.state.theta)
+    for _ in range(150):
+        res = run_round(agents, server)
+    assert np.linalg.norm(res.theta) < 1.05 * start, (start, np.linalg.norm(res.theta))

@@ -34,6 +34,7 @@ class AgentConfig:
     damping: float = 0.1          # added to every H_i (all algorithms): H_i is rank <= T*act_dim
     cg_iters: int = 10
     cg_tol: float = 1e-10
+    cg_warm_start: bool = False   # ADMM's local CG from its previous y_i instead of 0 (drifts: admm_state.py)
     normalize_adv: bool = True
     mean_output: str = "linear"   # the Gaussian mean's output function: linear | tanh
     critic_lr: float = 1e-3       # sb3-contrib TRPO's schedule: 10 epochs of 128 at 1e-3

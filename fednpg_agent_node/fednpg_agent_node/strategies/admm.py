@@ -32,6 +32,6 @@ class AdmmAgent(AgentStrategy):
                extra: dict) -> Envelope:
         cfg = self.cfg
         g = prob.gradient()
-        y_i = self.admm.solve(g, prob.fisher, y, cfg.rho, cfg.cg_iters, cfg.cg_tol)
+        y_i = self.admm.solve(g, prob.fisher, y, cfg.rho, cfg.cg_iters, cfg.cg_tol, cfg.cg_warm_start)
         self.cg_iterations = self.admm.last_cg.iterations
         return make("update", cfg.algo, rnd, [y_i, g], agent=agent, **extra)

@@ -39,10 +39,17 @@ class AdmmState:
             self.lam += rho * (self.y_i - y)
 
     def solve(self, g: np.ndarray, hvp: Operator, y: np.ndarray, rho: float,
-              cg_iters: int, cg_tol: float) -> np.ndarray:
-        """y_i = (H_i + rho I)^-1 (g_i - lambda_i + rho y), by CG warm-started at y_i."""
+              cg_iters: int, cg_tol: float, warm: bool = False) -> np.ndarray:
+        """y_i = (H_i + rho I)^-1 (g_i - lambda_i + rho y), by CG from 0, or warm-started at y_i.
+
+        From 0, as TRPO's CG: a few iterations stay in the directions of high curvature,
+        which regularises the solve. Warm-started, round after round the iterate reaches
+        the exact solve in the low-curvature directions too, where the batch's KL hardly
+        constrains the step: on Hopper (N = 1) ||theta|| then grew 17 -> 117 over 2,000
+        rounds and the return fell from 2,200 to 234 (docs/algorithm.md, "CG").
+        """
         rhs = g + rho * y if self.lam is None else g - self.lam + rho * y
-        x0 = y if self.y_i is None else self.y_i
+        x0 = (y if self.y_i is None else self.y_i) if warm else None
         self.last_cg = conjugate_gradient(lambda v: hvp(v) + rho * v, rhs, x0=x0,
                                           iters=cg_iters, tol=cg_tol)
         self.pending = self.last_cg.x
