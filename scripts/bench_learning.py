@@ -137,6 +137,13 @@ def write_report(out: Path, report: dict) -> str:
     return text
 
 
+def smooth(x: np.ndarray, window: int = 20) -> np.ndarray:
+    """Trailing mean over ``window`` rounds: Hopper's batches end one or two episodes each."""
+    c = np.cumsum(np.insert(x, 0, 0.0))
+    n = np.minimum(np.arange(1, len(x) + 1), window)
+    return (c[1:] - c[np.arange(len(x)) + 1 - n]) / n
+
+
 def plot(out: Path, tasks: list[str], learners: list[str], seeds: list[int]) -> list[Path]:
     import matplotlib
     matplotlib.use("Agg")
@@ -144,13 +151,13 @@ def plot(out: Path, tasks: list[str], learners: list[str], seeds: list[int]) -> 
 
     paths = []
     for task in tasks:
-        fig, axes = plt.subplots(1, 3, figsize=(15, 4))
+        fig, axes = plt.subplots(1, 4, figsize=(19, 4))
         for learner in learners:
             runs = [out / task / learner / f"seed{s}" for s in seeds if (out / task / learner / f"seed{s}" / "done").is_file()]
             if not runs:
                 continue
             ms = [read_metrics(r) for r in runs]
-            mean, lo, hi = band([_filled(m["mean_return"]) for m in ms])
+            mean, lo, hi = band([smooth(_filled(m["mean_return"])) for m in ms])
             x = ms[0]["env_steps"][:len(mean)]
             line, = axes[0].plot(x, mean, label=f"{learner} ({len(runs)} seeds)")
             axes[0].fill_between(x, lo, hi, color=line.get_color(), alpha=0.2)
@@ -158,10 +165,13 @@ def plot(out: Path, tasks: list[str], learners: list[str], seeds: list[int]) -> 
                 for m in ms:
                     axes[1].plot(m["env_steps"], m["kl"], color=line.get_color(), lw=0.5, alpha=0.6)
                     axes[2].plot(m["env_steps"], m["explained_variance"], color=line.get_color(), lw=0.5, alpha=0.6)
-        axes[0].set(xlabel="env steps", ylabel="mean episode return", title=f"{task}: return (95% t-band)")
+                    axes[3].plot(m["env_steps"], m["theta_norm"], color=line.get_color(), lw=1)
+        axes[0].set(xlabel="env steps", ylabel="mean episode return (20-round mean)",
+                    title=f"{task}: return (95% t-band over seeds)")
         axes[1].axhline(1.5 * DELTA, color="k", ls=":", lw=1)
         axes[1].set(xlabel="env steps", ylabel="measured KL of the step", yscale="log", title="KL per step (ours)")
         axes[2].set(xlabel="env steps", ylabel="explained variance", ylim=(-1, 1), title="critic (ours)")
+        axes[3].set(xlabel="env steps", ylabel="||theta||", title="weight norm (ours)")
         for ax in axes:
             ax.grid(alpha=0.3)
         axes[0].legend(fontsize=8)
