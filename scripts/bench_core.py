@@ -19,6 +19,7 @@ from fednpg.config import from_dict
 from fednpg.simulate import build, run_round
 from fednpg_agent_node.agent import limit_threads
 from fednpg_agent_node.rollout import make_env
+from fednpg_server_node.server import RoundResult
 
 
 def raw_physics_rate(env_id: str, steps: int) -> float:
@@ -38,18 +39,24 @@ def iteration_split(env_id: str, rounds: int) -> dict:
     sums: dict[str, float] = {}
     for k in range(rounds + 1):
         t0 = time.perf_counter()
-        msg = server.open_round()
-        reply = agents[0].handle(msg)
-        t1 = time.perf_counter()
-        server.offer(reply)
-        server.close_phase()
-        t2 = time.perf_counter()
+        msg, phases = server.open_round(), {"line search": 0.0, "server": 0.0}
+        while True:  # the local step, then the line search's probe and trial
+            ta = time.perf_counter()
+            reply = agents[0].handle(msg)
+            tb = time.perf_counter()
+            if msg.kind != "global":
+                phases["line search"] += tb - ta
+            server.offer(reply)
+            out = server.close_phase()
+            phases["server"] += time.perf_counter() - tb
+            if isinstance(out, RoundResult):
+                break
+            msg = out
         if k == 0:
             continue
-        for name, value in agents[0].report.timings.items():
+        for name, value in {**agents[0].report.timings, **phases}.items():
             sums[name] = sums.get(name, 0.0) + value / rounds
-        sums["server"] = sums.get("server", 0.0) + (t2 - t1) / rounds
-        sums["total"] = sums.get("total", 0.0) + (t2 - t0) / rounds
+        sums["total"] = sums.get("total", 0.0) + (time.perf_counter() - t0) / rounds
     sums["steps"] = cfg.agent.steps
     sums["d"] = agents[0].d
     return sums
@@ -116,15 +123,16 @@ def main() -> None:
         raw = raw_physics_rate(env_id, 20000)
         split = iteration_split(env_id, a.rounds)
         rollout_rate = split["steps"] / split["rollout"]
-        update = split["critic"] + split["solve"]
+        update = split["critic"] + split["solve"] + split["line search"]
         out[env_id] = {"raw_steps_per_s": raw, "rollout_steps_per_s": rollout_rate,
                        "rollout_share_of_raw": rollout_rate / raw, "update_share_of_iteration": update / split["total"],
                        **split}
         print(f"{env_id}: d={split['d']} T={split['steps']}  raw physics {raw:,.0f} steps/s  rollout "
               f"{rollout_rate:,.0f} steps/s ({100 * rollout_rate / raw:.0f}% of raw, target >= 50%)")
         print(f"  one iteration {split['total'] * 1000:.0f} ms: rollout {split['rollout'] * 1000:.0f}, critic "
-              f"{split['critic'] * 1000:.0f}, FVP/CG {split['solve'] * 1000:.0f}, server {split['server'] * 1000:.1f} ms;"
-              f" update (critic + CG) {100 * update / split['total']:.0f}% of the iteration (target <= 30%)")
+              f"{split['critic'] * 1000:.0f}, FVP/CG {split['solve'] * 1000:.0f}, line search "
+              f"{split['line search'] * 1000:.0f}, server {split['server'] * 1000:.1f} ms;"
+              f" update (critic + CG + line search) {100 * update / split['total']:.0f}% of the iteration (target <= 30%)")
         if env_id.startswith("Swimmer"):
             sb3 = sb3_trpo(env_id, split["steps"])
             if sb3:

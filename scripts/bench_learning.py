@@ -138,10 +138,15 @@ def write_report(out: Path, report: dict) -> str:
 
 
 def smooth(x: np.ndarray, window: int = 20) -> np.ndarray:
-    """Trailing mean over ``window`` rounds: Hopper's batches end one or two episodes each."""
-    c = np.cumsum(np.insert(x, 0, 0.0))
-    n = np.minimum(np.arange(1, len(x) + 1), window)
-    return (c[1:] - c[np.arange(len(x)) + 1 - n]) / n
+    """Trailing mean over ``window`` rounds, NaN rounds (no episode ended) left out:
+    Hopper's batches end one or two episodes each."""
+    ok = np.isfinite(x)
+    c = np.cumsum(np.insert(np.where(ok, x, 0.0), 0, 0.0))
+    k = np.cumsum(np.insert(ok, 0, False).astype(float))
+    lo = np.maximum(np.arange(len(x)) + 1 - window, 0)
+    hi = np.arange(1, len(x) + 1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return (c[hi] - c[lo]) / (k[hi] - k[lo])
 
 
 def plot(out: Path, tasks: list[str], learners: list[str], seeds: list[int]) -> list[Path]:

@@ -15,7 +15,7 @@ class Critic:
 
     Plain numpy (float64) with a hand-written backward pass: at these sizes torch's per-op
     overhead made the 160 Adam steps a round cost more than the rollout (measured: 115 ms
-    on Swimmer, fused Adam 73 ms; this ~20 ms). Init is SB3's (orthogonal, gain sqrt 2 on
+    on Swimmer, fused Adam 73 ms; this 48 ms, with another run on the other core). Init is SB3's (orthogonal, gain sqrt 2 on
     hidden layers, 1 on the value head, zero biases), drawn with torch's seeded generator.
     With ``normalize_targets`` the network learns (return - mean) / std under running
     moments of every return this agent has seen: Hopper's and Humanoid's returns are in

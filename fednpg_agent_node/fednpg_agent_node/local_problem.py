@@ -52,7 +52,7 @@ class LocalProblem:
         mu0, ls0 = self.fisher.mean, self.theta[-a_dim:]
         logp0 = -0.5 * (((act - mu0) * np.exp(-ls0)) ** 2).sum(axis=1) - ls0.sum()
         gains, kls = np.empty(len(steps)), np.empty(len(steps))
-        with np.errstate(over="ignore", invalid="ignore"):
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
             for j, s in enumerate(steps):
                 cand = self.theta + float(s) * v
                 mu, ls = self.policy.numpy_mean(cand, obs), cand[-a_dim:]

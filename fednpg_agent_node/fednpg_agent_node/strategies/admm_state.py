@@ -17,7 +17,7 @@ class AdmmState:
     until a broadcast says the server averaged it. Every agent takes the dual update at
     every broadcast, selected or not, against that y_i, so sum_i lambda_i = 0 holds under
     any agent selection, not only under full participation. An agent the server has never
-    averaged is not in the consensus yet: lambda_i = 0 and it solves from the broadcast y
+    averaged is not in the consensus yet: lambda_i = 0 and its right-hand side is g_i + rho y
     (docs/algorithm.md, "agent selection"). Under full participation this is exactly
     Algorithm 1: y_i^0 = y^0, lambda_i^0 = 0.
     """
