@@ -7,10 +7,10 @@ from msgs_adapter.checks import ConfigError, in_range, one_of, positive
 
 from .policy import MEAN_OUTPUTS
 
-# Paper, hyperparameter table: MLP, rho, T, iterations.
+# Paper, hyperparameter table: MLP, rho, T, iterations. The table's learning rates (3e-4, 3e-4,
+# 1e-5) are not used for the critic: the paper says it follows SB3's TRPO, whose critic takes
+# lr 1e-3 (docs/algorithm.md, "critic").
 PAPER_TASKS: dict[str, dict] = {
-# The table's learning rates (3e-4, 3e-4, 1e-5) are not used for the critic: the paper says it
-# follows SB3's TRPO, whose critic takes lr 1e-3 (docs/algorithm.md, "critic").
     "Swimmer": {"hidden": (64, 64), "rho": 0.1, "steps": 2048, "iterations": 1000},
     "Hopper": {"hidden": (128, 128), "rho": 0.1, "steps": 1024, "iterations": 2000},
     "Humanoid": {"hidden": (512, 512, 512), "rho": 0.01, "steps": 512, "iterations": 3000},
