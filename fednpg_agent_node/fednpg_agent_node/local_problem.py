@@ -47,19 +47,17 @@ class LocalProblem:
         candidates cost less than one critic epoch. A step so long that the ratio overflows
         is reported as one no rule accepts (gain -1e300, KL 1e300), never as NaN.
         """
-        a_dim = self.policy.spec.act_dim
+        pol, a_dim = self.policy, self.policy.spec.act_dim
         obs, act, adv = self.obs.numpy(), self.act.numpy(), self.adv.numpy()
         mu0, ls0 = self.fisher.mean, self.theta[-a_dim:]
-        logp0 = -0.5 * (((act - mu0) * np.exp(-ls0)) ** 2).sum(axis=1) - ls0.sum()
+        logp0 = pol.numpy_log_prob(mu0, ls0, act)
         gains, kls = np.empty(len(steps)), np.empty(len(steps))
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
             for j, s in enumerate(steps):
                 cand = self.theta + float(s) * v
-                mu, ls = self.policy.numpy_mean(cand, obs), cand[-a_dim:]
-                logp = -0.5 * (((act - mu) * np.exp(-ls)) ** 2).sum(axis=1) - ls.sum()
-                gains[j] = float(((np.exp(logp - logp0) - 1.0) * adv).mean())
-                per_dim = ls - ls0 + (np.exp(2 * ls0) + (mu0 - mu) ** 2) / (2 * np.exp(2 * ls)) - 0.5
-                kls[j] = float(per_dim.sum(axis=1).mean())
+                mu, ls = pol.numpy_mean(cand, obs), cand[-a_dim:]
+                gains[j] = float(((np.exp(pol.numpy_log_prob(mu, ls, act) - logp0) - 1.0) * adv).mean())
+                kls[j] = pol.numpy_kl(mu0, ls0, mu, ls)
         bad = ~(np.isfinite(gains) & np.isfinite(kls))
         gains[bad], kls[bad] = -1e300, 1e300
         return gains, kls

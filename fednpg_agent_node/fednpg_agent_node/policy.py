@@ -137,6 +137,15 @@ class GaussianPolicy:
         return per_dim.sum(-1).mean()
 
     # ---- numpy: one observation (rollouts) or a batch (the line search) ------------------
+    def numpy_log_prob(self, mu: np.ndarray, log_std: np.ndarray, act: np.ndarray) -> np.ndarray:
+        """log pi(a|s) per row, up to the constant -act_dim log(2 pi) / 2 (it cancels in ratios)."""
+        return -0.5 * (((act - mu) * np.exp(-log_std)) ** 2).sum(axis=-1) - log_std.sum()
+
+    def numpy_kl(self, mu0: np.ndarray, ls0: np.ndarray, mu: np.ndarray, ls: np.ndarray) -> float:
+        """Mean over rows of KL(N(mu0, e^ls0) || N(mu, e^ls)), as ``kl``."""
+        per_dim = ls - ls0 + (np.exp(2 * ls0) + (mu0 - mu) ** 2) / (2 * np.exp(2 * ls)) - 0.5
+        return float(per_dim.sum(axis=-1).mean())
+
     def numpy_mean(self, theta: np.ndarray, obs: np.ndarray) -> np.ndarray:
         """Action mean(s) for one observation (obs_dim,) or a batch (B, obs_dim)."""
         x = obs

@@ -106,9 +106,7 @@ class FedServer:
     def _reset_round(self) -> None:
         self.round_open = False
         self.selected: list[int] = []
-        self.phase = 0                     # 0: the first uplink; then one per Ask
-        self.ask: Ask | None = None
-        self.driver = self.strategy        # who takes the next phase's replies
+        self.ask: Ask | None = None        # the later phase under way; None: the first uplink
         self.expect_kind, self.expect_it, self.expect_width = "", None, self.d
         self.received: dict[int, Envelope] = {}
         self.first: dict[int, Envelope] = {}
@@ -193,7 +191,7 @@ class FedServer:
 
     def close_phase(self) -> Envelope | RoundResult | None:
         """Aggregate what arrived. None: quorum not met, re-send ``self.broadcast``."""
-        if self.phase == 0 and len(self.received) < min(self.cfg.min_agents, len(self.selected)):
+        if self.ask is None and len(self.received) < min(self.cfg.min_agents, len(self.selected)):
             self.log(f"round {self.current_round}: {len(self.received)} of {len(self.selected)} agents "
                      f"answered, quorum is {self.cfg.min_agents}: re-broadcasting")
             self.downlink += self.broadcast.payload_bytes
@@ -201,21 +199,20 @@ class FedServer:
         if self.missing():
             self.log(f"round {self.current_round}: no answer from agent(s) {self.missing()} "
                      f"({self.expect_kind}), going on without")
-        if self.phase == 0:
+        if self.ask is None:
             self.first = dict(self.received)
             out: Outcome = self.strategy.first(self.state, self.first)
-        elif self.driver is self.strategy:
+        elif self.direction is None:  # the strategy's own phases (CG) until it gives a direction
             out = self.strategy.next(self.state, self.received, self.missing())
         else:
             out = self.step_rule.next(self.received)
         if isinstance(out, Direction) and not np.isfinite(out.y).all():
             out = Step(self.state.theta.copy(), 0.0, "the direction y is not finite (singular H, or an overflow)")
         elif isinstance(out, Direction):
-            self.direction, self.driver = out, self.step_rule
+            self.direction = out
             asked = out.agents if out.agents is not None else sorted(self.first)
             out = self.step_rule.begin(self.state.theta, out, asked, self.current_round)
         if isinstance(out, Ask):
-            self.phase += 1
             self.ask, self.received = out, {}
             self.expect_kind, self.expect_it, self.expect_width = out.reply_kind, out.it, out.width
             return self._send(out.msg)

@@ -34,4 +34,4 @@ class AdmmAgent(AgentStrategy):
         g = prob.gradient()
         y_i = self.admm.solve(g, prob.fisher, y, cfg.rho, cfg.cg_iters, cfg.cg_tol, cfg.cg_warm_start)
         self.cg_iterations = self.admm.last_cg.iterations
-        return make("update", cfg.algo, rnd, [y_i, g], agent=agent, **extra)
+        return make(self.uplink_kind, cfg.algo, rnd, [y_i, g], agent=agent, **extra)

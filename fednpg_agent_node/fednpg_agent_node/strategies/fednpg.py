@@ -22,5 +22,5 @@ class DenseAgent(AgentStrategy):
 
     def uplink(self, agent: int, rnd: int, prob: LocalProblem, theta: np.ndarray, y: np.ndarray,
                extra: dict) -> Envelope:
-        return make("hessian", self.cfg.algo, rnd, [prob.gradient()[None, :], prob.fisher.dense()],
+        return make(self.uplink_kind, self.cfg.algo, rnd, [prob.gradient()[None, :], prob.fisher.dense()],
                     agent=agent, **extra)

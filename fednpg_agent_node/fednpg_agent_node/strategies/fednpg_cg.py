@@ -14,7 +14,7 @@ class DistributedCGAgent(AgentStrategy):
 
     def uplink(self, agent: int, rnd: int, prob: LocalProblem, theta: np.ndarray, y: np.ndarray,
                extra: dict) -> Envelope:
-        return make("grad", self.cfg.algo, rnd, prob.gradient(), agent=agent, **extra)
+        return make(self.uplink_kind, self.cfg.algo, rnd, prob.gradient(), agent=agent, **extra)
 
     def answer(self, agent: int, msg: Envelope, prob: LocalProblem) -> Envelope:
         if msg.kind != "cgvec":

@@ -21,4 +21,4 @@ class PPOAgent(AgentStrategy):
     def uplink(self, agent: int, rnd: int, prob: LocalProblem, theta: np.ndarray, y: np.ndarray,
                extra: dict) -> Envelope:
         delta = self.ppo.delta(theta, prob.obs, prob.act, prob.adv)
-        return make("delta", self.cfg.algo, rnd, delta, agent=agent, **extra)
+        return make(self.uplink_kind, self.cfg.algo, rnd, delta, agent=agent, **extra)
