@@ -100,12 +100,17 @@ def run_all(plan: list[tuple[str, str, int]], timesteps: int, out: Path, jobs: i
                 print(f"FAILED {name} (exit {proc.returncode}), see {run.parent}/seed*.log", flush=True)
 
 
+def finished(out: Path, task: str, learner: str, seeds: list[int]) -> list[Path]:
+    """The run directories of these seeds that ran to the end."""
+    return [r for r in (out / task / learner / f"seed{s}" for s in seeds) if (r / "done").is_file()]
+
+
 def summarise(out: Path, tasks: list[str], learners: list[str], seeds: list[int]) -> dict:
     report: dict = {}
     for task in tasks:
         report[task] = {}
         for learner in learners:
-            runs = [out / task / learner / f"seed{s}" for s in seeds if (out / task / learner / f"seed{s}" / "done").is_file()]
+            runs = finished(out, task, learner, seeds)
             if not runs:
                 continue
             ms = [read_metrics(r) for r in runs]
@@ -158,7 +163,7 @@ def plot(out: Path, tasks: list[str], learners: list[str], seeds: list[int]) -> 
     for task in tasks:
         fig, axes = plt.subplots(1, 4, figsize=(19, 4))
         for learner in learners:
-            runs = [out / task / learner / f"seed{s}" for s in seeds if (out / task / learner / f"seed{s}" / "done").is_file()]
+            runs = finished(out, task, learner, seeds)
             if not runs:
                 continue
             ms = [read_metrics(r) for r in runs]
