@@ -112,7 +112,9 @@ class FedAgent:
     def _local_step(self, rnd: int, theta: np.ndarray, y: np.ndarray) -> Envelope:
         # The KL of the previous step, measured on the batch it was computed from: only that
         # batch's step is the one this broadcast took (not so when this agent sat out rounds).
-        kl = self.problem.kl_to(theta) if self.problem is not None and self.round == rnd - 1 else None
+        # Under the line search the server measured it already (this agent answered a probe).
+        kl = (self.problem.kl_to(theta) if self.problem is not None and self.round == rnd - 1
+              and self._direction is None else None)
         col = self.collector.collect(theta)
         self.problem, self._direction = col.problem, None
         extra = {"eps": len(col.episode_returns), "steps": self.cfg.steps}
