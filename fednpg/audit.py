@@ -10,7 +10,8 @@ Design choices a user may want to know:
   all crossed the network; a ratio above 1 shows them. The theory per agent per round is
   2d*8 (admm), (d+d^2)*8 (fednpg), (1+c)*d*8 with c the round's cgvec broadcasts
   (fednpg-cg), d*8 (fedppo), plus the line search's scalars: 8 per probe and 16 per
-  step length in a trial (a gain and a KL).
+  step length in a trial (a gain and a KL), plus, with observation normalisation, the
+  batch's observation moments: as many floats as the round's global carries (``stats=``).
 - A split log is read as one (``traffic.mcap``, ``traffic_001.mcap``, ...); a file cut short
   by a killed recorder is audited up to its last complete chunk and flagged "truncated".
 - String topics (register, status, metrics) are reported as control traffic, apart.
@@ -51,6 +52,7 @@ class RoundAudit:
     cg_iterations: int = 0
     probes: int = 0             # line-search probes (each answered by 1 scalar)
     trial_steps: int = 0        # step lengths tried (each answered by a gain and a KL)
+    stats: int = 0              # the global's observation moments (each agent returns its batch's)
     done: bool = False          # the final broadcast that tells agents to stop
 
 
@@ -70,7 +72,7 @@ class LogAudit:
         d = self.d
         base = {"admm": 2 * d, "fednpg": d + d * d, "fednpg-cg": (1 + r.cg_iterations) * d,
                 "fedppo": d}.get(self.algo, 0)
-        return 8 * (base + r.probes + 2 * r.trial_steps)
+        return 8 * (base + r.probes + 2 * r.trial_steps + r.stats)
 
     def uplink_total(self) -> tuple[Bytes, int]:
         """All uplink traffic, and the theory for the same (round, agent) cells."""
@@ -117,6 +119,8 @@ def audit(path: str | Path) -> LogAudit:
             r.probes += kind == "probe"
             r.trial_steps += width if kind == "trial" else 0
             r.done |= meta.get("done") == "1"
+            if kind == "global" and not meta.get("done") and meta.get("stats", "").isdigit():
+                r.stats = int(meta["stats"])
         else:
             log.unparsed.add(layout.count, len(rec.data))
             continue

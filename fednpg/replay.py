@@ -32,7 +32,9 @@ Design choices a user may want to know:
   reported KL and gain diverges there. A curvature reply logged but not named in the
   trial's ``agents=`` came after the server moved on: it is a note, not used. A gain
   reply that came after the round closed cannot be told apart yet (as with late updates).
-- ``delta``, ``eta``, the step rule, the algorithm and the selection seed come from
+- With observation normalisation, every global's moments must be the merge of the
+  moments the previous rounds' replies carried, like theta and y.
+- ``delta``, ``eta``, the step rule, the algorithm, ``obs_norm`` and the selection seed come from
   config.yaml (default: next to the log). admm, fednpg, fednpg-cg and fedppo are all replayed.
 """
 from __future__ import annotations
@@ -128,7 +130,8 @@ class Replayer:
         first = globals_k[0]
         if self.server is None:
             rng = np.random.default_rng(self.cfg.seed)
-            state = ServerState(first.rows[0].copy(), first.rows[1].copy(), k - 1, rng.bit_generator.state)
+            state = ServerState(first.rows[0].copy(), first.rows[1].copy(), k - 1, rng.bit_generator.state,
+                                obs=first.moments)
             self.server = FedServer(self.cfg, self.agent_ids, state)
             if k > 1 and self.cfg.algo == "admm":
                 self.unheard = set(self.agent_ids)
@@ -138,12 +141,16 @@ class Replayer:
         elif self.closed != k - 1:
             self.problem(Problem(k, "incomplete", f"round {k - 1} was not replayed, nothing to compare with"))
         elif not self.unheard:
+            st = self.server.state
+            stats = st.obs.vector() if st.obs is not None else np.zeros(0)
             for g in globals_k:
-                self._compare(k - 1, g, [self.server.state.theta, self.server.state.y],
-                              f"theta^{k - 1}, y^{k - 1} (broadcast with round={k})")
+                self._compare(k - 1, g, [st.theta, st.y], f"theta^{k - 1}, y^{k - 1} (broadcast with round={k})",
+                              stats)
         self.report.broadcasts += len(globals_k)
         st = self.server.state
         st.theta, st.y, st.round = first.rows[0].copy(), first.rows[1].copy(), k - 1  # resync
+        if st.obs is not None and first.moments is not None:
+            st.obs = first.moments
         if first.extra.get("done") == "1":
             self.closed = None
             return
@@ -230,12 +237,16 @@ class Replayer:
             else:
                 self.problem(Problem(k, "injected", reason, u.agent))
 
-    def _compare(self, k: int, recorded: Envelope, expected: list[np.ndarray], what: str) -> None:
-        """Round ``k`` is the one whose updates produced ``recorded``."""
-        if recorded.rows.shape != (len(expected), expected[0].size):
+    def _compare(self, k: int, recorded: Envelope, expected: list[np.ndarray], what: str,
+                 stats: np.ndarray | None = None) -> None:
+        """Round ``k`` is the one whose updates produced ``recorded``; ``stats``: its merged
+        observation moments (a global's stats block)."""
+        stats = np.zeros(0) if stats is None else stats
+        if recorded.rows.shape != (len(expected), expected[0].size) or recorded.stats.shape != stats.shape:
             err = float("inf")
         else:
-            err = max(float(np.max(np.abs(r - e))) for r, e in zip(recorded.rows, expected))
+            err = max(float(np.max(np.abs(r - e))) for r, e in zip([*recorded.rows, recorded.stats],
+                                                                  [*expected, stats]) if r.size)
         self.report.max_error = max(self.report.max_error, err)
         if err <= self.atol:
             return

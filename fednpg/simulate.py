@@ -23,7 +23,7 @@ def build(cfg: RunConfig) -> tuple[list[FedAgent], FedServer]:
     """The agents and a fresh server; theta^0 is the policy's seeded init."""
     agents = [FedAgent(i, cfg.agent, cfg.seed) for i in range(cfg.agents)]
     theta0 = agents[0].spec.init_theta(cfg.seed)
-    return agents, FedServer.fresh(cfg.server, [a.id for a in agents], theta0)
+    return agents, FedServer.fresh(cfg.server, [a.id for a in agents], theta0, agents[0].spec.obs_dim)
 
 
 def run_round(agents: list[FedAgent], server: FedServer) -> RoundResult:

@@ -1,7 +1,7 @@
 """Our single-agent learner beside sb3-contrib TRPO (the paper's own base), in one run.
 
     python scripts/bench_learning.py [--tasks Swimmer-v4,Hopper-v4] [--seeds 0,1,2]
-        [--timesteps 1000000] [--learners admm,fednpg-cg,sb3-trpo] [--jobs 2]
+        [--timesteps 1000000] [--learners admm,fednpg-cg,sb3-trpo,admm+obsnorm] [--jobs 2]
         [--out runs/bench_learning] [--set KEY=VALUE ...] [--report-only]
 
 Same MLP (the paper's, ReLU), T and gamma on both sides; everything else at each side's
@@ -42,6 +42,8 @@ ROOT = Path(__file__).resolve().parents[1]
 BENCH_VENV = ROOT / ".venv-bench"
 SB3 = ["torch==2.13.0", "sb3-contrib==2.9.2", "gymnasium[mujoco]"]
 OURS = ("admm", "fednpg-cg")
+# LEARNER+VARIANT: one of ours with settings on top, e.g. admm+obsnorm
+VARIANTS = {"obsnorm": ["obs_norm=true"]}
 DELTA = 0.01
 
 
@@ -62,7 +64,9 @@ def command(task: str, learner: str, seed: int, timesteps: int, run: Path, sets:
                 "--seed", str(seed), "--timesteps", str(timesteps), "--steps", str(t["steps"]),
                 "--hidden", ",".join(map(str, t["hidden"])), "--out", str(run)]
     rounds = math.ceil(timesteps / t["steps"])
-    return [sys.executable, "-m", "fednpg.cli", "simulate", "--env", task, "--agents", "1", "--algo", learner,
+    algo, *variants = learner.split("+")
+    sets = [*sets, *(kv for v in variants for kv in VARIANTS[v])]
+    return [sys.executable, "-m", "fednpg.cli", "simulate", "--env", task, "--agents", "1", "--algo", algo,
             "--iterations", str(rounds), "--seed", str(seed), "--out", str(run), "--quiet",
             *[arg for kv in sets for arg in ("--set", kv)]]
 
@@ -207,9 +211,11 @@ def main(argv: list[str] | None = None) -> int:
     a = p.parse_args(argv)
     tasks, learners = a.tasks.split(","), a.learners.split(",")
     seeds = [int(s) for s in a.seeds.split(",")]
-    unknown = sorted(set(learners) - {*OURS, "sb3-trpo"})
+    unknown = sorted(lr for lr in learners if lr != "sb3-trpo" and (lr.split("+")[0] not in OURS or any(
+        v not in VARIANTS for v in lr.split("+")[1:])))
     if unknown or a.jobs < 1 or a.timesteps < 1:
-        print(f"bench_learning: error: learners are {', '.join((*OURS, 'sb3-trpo'))}; jobs and timesteps "
+        print(f"bench_learning: error: learners are {', '.join((*OURS, 'sb3-trpo'))}, ours optionally with "
+              f"+{' +'.join(VARIANTS)}; jobs and timesteps "
               f"must be positive (got {unknown or ''} {a.jobs} {a.timesteps})", file=sys.stderr)
         return 2
     out = Path(a.out)

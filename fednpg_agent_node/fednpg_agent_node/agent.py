@@ -17,12 +17,13 @@ import torch
 from threadpoolctl import threadpool_limits
 
 from msgs_adapter.envelope import MAX_TRIALS, Envelope, EnvelopeError, make
+from msgs_adapter.moments import Moments
 
 from .collect import Collector
 from .config import AgentConfig
 from .local_problem import LocalProblem
 from .policy import GaussianPolicy, PolicySpec
-from .rollout import make_env
+from .rollout import ObsNormalizer, make_env
 from .strategies import AGENT_STRATEGIES
 
 
@@ -86,8 +87,12 @@ class FedAgent:
         if msg.kind == "global":
             if msg.d != self.d:
                 raise EnvelopeError(f"broadcast has d={msg.d}, this agent's policy has d={self.d}")
+            moments = msg.moments
+            if moments is not None and moments.mean.size != self.spec.obs_dim:
+                raise EnvelopeError(f"broadcast has moments of {moments.mean.size} observation dims, "
+                                    f"this agent's env has {self.spec.obs_dim}")
             self.strategy.observe(self.id, msg)
-            return self._local_step(msg.round, msg.rows[0], msg.rows[1]) if self._asked(msg) else None
+            return self._local_step(msg.round, msg.rows[0], msg.rows[1], moments) if self._asked(msg) else None
         if not self._asked(msg):
             return None
         if self.problem is None or msg.round != self.round:
@@ -109,15 +114,20 @@ class FedAgent:
         named = msg.extra.get("agents")
         return named is None or str(self.id) in named.split(",")
 
-    def _local_step(self, rnd: int, theta: np.ndarray, y: np.ndarray) -> Envelope:
+    def _local_step(self, rnd: int, theta: np.ndarray, y: np.ndarray,
+                    moments: Moments | None) -> Envelope:
+        """With ``moments`` (the server normalises observations) the policy sees them normalised
+        by these, and the reply carries the raw batch's moments for the server to merge."""
         # The KL of the previous step, measured on the batch it was computed from: only that
         # batch's step is the one this broadcast took (not so when this agent sat out rounds).
         # Under the line search the server measured it already (this agent answered a probe).
         kl = (self.problem.kl_to(theta) if self.problem is not None and self.round == rnd - 1
               and self._direction is None else None)
-        col = self.collector.collect(theta)
+        col = self.collector.collect(theta, ObsNormalizer.of(moments, self.cfg.obs_clip))
         self.problem, self._direction = col.problem, None
-        extra = {"eps": len(col.episode_returns), "steps": self.cfg.steps}
+        extra: dict = {"eps": len(col.episode_returns), "steps": self.cfg.steps}
+        if moments is not None:
+            extra["stats"] = col.obs_moments.vector()  # every strategy's make() takes it as the stats block
         if col.episode_returns:
             extra["ret"] = repr(float(np.mean(col.episode_returns)))
         if kl is not None:

@@ -7,11 +7,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from msgs_adapter.moments import Moments
+
 from .config import AgentConfig
 from .critic import Critic, explained_variance
 from .local_problem import LocalProblem
 from .policy import GaussianPolicy
-from .rollout import Sampler, gae
+from .rollout import ObsNormalizer, Sampler, gae
 
 
 @dataclass
@@ -19,6 +21,7 @@ class Collected:
     problem: LocalProblem
     episode_returns: list[float]
     explained_variance: float          # of the critic's values before this batch's fit
+    obs_moments: Moments               # of the batch's raw observations
     timings: dict[str, float] = field(default_factory=dict)
 
 
@@ -30,9 +33,9 @@ class Collector:
         self.critic = Critic(spec.obs_dim, cfg.hidden, spec.activation, cfg.critic_lr, cfg.critic_epochs,
                              cfg.critic_minibatch, seed + 1, cfg.critic_normalize_targets)
 
-    def collect(self, theta: np.ndarray) -> Collected:
+    def collect(self, theta: np.ndarray, norm: ObsNormalizer | None = None) -> Collected:
         cfg, t0 = self.cfg, time.perf_counter()
-        batch = self.sampler.sample(theta, cfg.steps)
+        batch = self.sampler.sample(theta, cfg.steps, norm)
         t1 = time.perf_counter()
         values = self.critic.values(np.vstack([batch.obs, batch.final_obs, batch.last_obs[None]]))
         v, v_final, v_last = values[:cfg.steps], values[cfg.steps:2 * cfg.steps], values[-1]
@@ -46,4 +49,5 @@ class Collector:
             adv = (adv - adv.mean()) / (adv.std() + 1e-8)
         t2 = time.perf_counter()
         problem = LocalProblem(self.policy, theta, batch.obs, batch.act, adv, cfg.damping)
-        return Collected(problem, batch.episode_returns, ev, {"rollout": t1 - t0, "critic": t2 - t1})
+        return Collected(problem, batch.episode_returns, ev, batch.raw_moments,
+                         {"rollout": t1 - t0, "critic": t2 - t1})

@@ -41,6 +41,7 @@ class AgentConfig:
     critic_epochs: int = 10
     critic_minibatch: int = 128
     critic_normalize_targets: bool = True
+    obs_clip: float = 10.0        # normalised observations are clipped to +-this (server's obs_norm)
     max_dense_d: int = 6000       # standard FedNPG ships d x d H_i: refuse beyond this
     ppo_clip: float = 0.2
     ppo_epochs: int = 10
@@ -59,7 +60,7 @@ class AgentConfig:
         for name in ("steps", "cg_iters", "critic_epochs", "critic_minibatch", "max_dense_d",
                      "ppo_epochs", "ppo_minibatch"):
             positive(name, getattr(self, name), integer=True)
-        for name in ("rho", "critic_lr", "ppo_lr", "cg_tol"):
+        for name in ("rho", "critic_lr", "ppo_lr", "cg_tol", "obs_clip"):
             positive(name, getattr(self, name))
         in_range("gamma", self.gamma, 0.0, 1.0, lo_open=True)
         in_range("gae_lambda", self.gae_lambda, 0.0, 1.0)

@@ -7,7 +7,7 @@ import numpy as np
 import torch
 
 from .policy import ACTIVATIONS
-from .stats import Moments
+from msgs_adapter.moments import Moments
 
 
 class Critic:

@@ -16,8 +16,8 @@ from .agent import policy_spec
 
 def write_initial_checkpoint(path: str | Path, env_id: str, hidden: tuple[int, ...], seed: int,
                              server: ServerConfig, agents: list[int], meta: dict) -> Path:
-    theta0 = policy_spec(env_id, hidden).init_theta(seed)
-    state = FedServer.fresh(server, agents, theta0).state
+    spec = policy_spec(env_id, hidden)
+    state = FedServer.fresh(server, agents, spec.init_theta(seed), spec.obs_dim).state
     return checkpoint.save(path, state, {**meta, "agents": agents})
 
 
@@ -29,10 +29,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--agents", type=int, default=4)
     p.add_argument("--algo", default="admm")
+    p.add_argument("--obs-norm", action="store_true", help="federated observation normalisation")
     a = p.parse_args(argv)
     try:
         hidden = tuple(int(x) for x in a.hidden.split(","))
-        cfg = ServerConfig(algo=a.algo, seed=a.seed)
+        cfg = ServerConfig(algo=a.algo, seed=a.seed, obs_norm=a.obs_norm)
         path = write_initial_checkpoint(a.out, a.env, hidden, a.seed, cfg, list(range(a.agents)),
                                         {"algo": a.algo, "env": a.env, "seed": a.seed})
     except (ConfigError, ValueError) as err:

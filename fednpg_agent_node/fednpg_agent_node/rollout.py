@@ -14,6 +14,7 @@ import gymnasium as gym
 import numpy as np
 
 from msgs_adapter.checks import ConfigError
+from msgs_adapter.moments import Moments
 
 from .policy import GaussianPolicy
 
@@ -35,9 +36,30 @@ def make_env(env_id: str, seed: int) -> tuple[gym.Env, int]:
     return raw, int(max_steps)
 
 
+@dataclass(frozen=True)
+class ObsNormalizer:
+    """The policy's input transform for one round, (obs - mean) / std clipped to +-clip as in
+    SB3's VecNormalize, from the server's merged moments: frozen for the round and the same
+    on every agent, so every agent runs the identical policy."""
+
+    mean: np.ndarray
+    std: np.ndarray
+    clip: float
+
+    @classmethod
+    def of(cls, moments: Moments | None, clip: float) -> "ObsNormalizer | None":
+        """None (raw observations) without moments or before any were merged (round 1)."""
+        if moments is None or moments.count == 0:
+            return None
+        return cls(moments.mean, moments.std, clip)
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        return np.clip((obs - self.mean) / self.std, -self.clip, self.clip)
+
+
 @dataclass
 class Batch:
-    obs: np.ndarray          # (T, obs_dim)
+    obs: np.ndarray          # (T, obs_dim), as the policy saw them (normalised if it was)
     act: np.ndarray          # (T, act_dim), unclipped samples (what the log-prob is of)
     rew: np.ndarray          # (T,)
     terminal: np.ndarray     # (T,) true termination: no bootstrap
@@ -45,6 +67,7 @@ class Batch:
     final_obs: np.ndarray    # (T, obs_dim) obs after the step when boundary, else unused
     last_obs: np.ndarray     # obs after the last step (bootstrap of the unfinished tail)
     episode_returns: list[float]
+    raw_moments: Moments     # of the T raw observations: this agent's share of the next normaliser
 
 
 class Sampler:
@@ -58,9 +81,9 @@ class Sampler:
         self.obs, _ = self.env.reset()
         self.ep_len, self.ep_ret = 0, 0.0
 
-    def sample(self, theta: np.ndarray, steps: int) -> Batch:
+    def sample(self, theta: np.ndarray, steps: int, norm: ObsNormalizer | None = None) -> Batch:
         spec = self.policy.spec
-        obs_buf = np.empty((steps, spec.obs_dim))
+        raw_buf = np.empty((steps, spec.obs_dim))
         act_buf = np.empty((steps, spec.act_dim))
         rew = np.empty(steps)
         terminal = np.zeros(steps, dtype=bool)
@@ -71,8 +94,8 @@ class Sampler:
         returns: list[float] = []
         mean_fn, env, obs = self.policy.numpy_mean, self.env, self.obs
         for t in range(steps):
-            obs_buf[t] = obs
-            a = mean_fn(theta, obs) + noise[t]
+            raw_buf[t] = obs
+            a = mean_fn(theta, norm(obs) if norm else obs) + noise[t]
             act_buf[t] = a
             obs, r, term, _, _ = env.step(np.clip(a, self.low, self.high))
             rew[t] = r
@@ -85,7 +108,12 @@ class Sampler:
                 obs, _ = env.reset()
                 self.ep_len, self.ep_ret = 0, 0.0
         self.obs = obs
-        return Batch(obs_buf, act_buf, rew, terminal, boundary, final_obs, obs.copy(), returns)
+        if norm is None:
+            return Batch(raw_buf, act_buf, rew, terminal, boundary, final_obs, obs.copy(), returns,
+                         Moments.of(raw_buf))
+        # elementwise, so exactly what the policy saw step by step
+        return Batch(norm(raw_buf), act_buf, rew, terminal, boundary, norm(final_obs), norm(obs), returns,
+                     Moments.of(raw_buf))
 
 
 def gae(rew: np.ndarray, values: np.ndarray, next_values: np.ndarray, terminal: np.ndarray,

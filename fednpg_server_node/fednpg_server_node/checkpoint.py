@@ -8,6 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
+from msgs_adapter.moments import Moments
+
 from .server import ServerState
 
 
@@ -25,7 +27,8 @@ def save(path: str | Path, state: ServerState, meta: dict | None = None) -> Path
             "used": state.used, "y_agent_ids": ids, "meta": meta or {}}
     y_agents = np.array([state.y_agents[a] for a in ids]).reshape(len(ids), state.theta.size)
     with open(tmp, "wb") as f:
-        np.savez(f, theta=state.theta, y=state.y, y_agents=y_agents,
+        obs = state.obs.vector() if state.obs is not None else np.zeros(0)
+        np.savez(f, theta=state.theta, y=state.y, y_agents=y_agents, obs=obs,
                  info=np.frombuffer(json.dumps(info).encode(), dtype=np.uint8))
         f.flush()
         os.fsync(f.fileno())
@@ -41,6 +44,7 @@ def load(path: str | Path) -> tuple[ServerState, dict]:
             y_agents = z["y_agents"].astype(np.float64)
             info = json.loads(z["info"].tobytes().decode())
             ids, used = [int(a) for a in info["y_agent_ids"]], [int(a) for a in info["used"]]
+            obs = Moments.from_vector(z["obs"]) if "obs" in z and z["obs"].size else None
     except (OSError, KeyError, ValueError, TypeError) as err:
         raise CheckpointError(f"cannot read checkpoint {path}: {err!r}") from None
     if (theta.shape != y.shape or theta.ndim != 1 or not np.isfinite(theta).all()
@@ -48,7 +52,7 @@ def load(path: str | Path) -> tuple[ServerState, dict]:
         raise CheckpointError(f"checkpoint {path} is corrupt: theta {theta.shape}, y {y.shape}, "
                               f"y_agents {y_agents.shape} for {len(ids)} agent(s)")
     state = ServerState(theta, y, int(info["round"]), info["rng_state"], Counter(info["rejected"]),
-                        dict(zip(ids, y_agents)), used)
+                        dict(zip(ids, y_agents)), used, obs)
     return state, info["meta"]
 
 

@@ -16,7 +16,9 @@ from typing import Callable
 
 import numpy as np
 
+from msgs_adapter.checks import ConfigError
 from msgs_adapter.envelope import Envelope, make
+from msgs_adapter.moments import Moments
 
 from .aggregation import Step
 from .config import ServerConfig
@@ -69,7 +71,8 @@ class ServerState:
     mean over every agent heard from so far, selected this round or not, which keeps
     sum_i lambda_i = 0 under agent selection (docs/algorithm.md). ``used`` are the agents
     whose messages formed the last round's result; the next broadcast names them, so an
-    agent knows whether the server holds its new y_i.
+    agent knows whether the server holds its new y_i. ``obs`` are the observation moments
+    merged from every batch so far (``obs_norm``); the next broadcast carries them.
     """
 
     theta: np.ndarray
@@ -79,6 +82,7 @@ class ServerState:
     rejected: Counter = field(default_factory=Counter)
     y_agents: dict[int, np.ndarray] = field(default_factory=dict)
     used: list[int] = field(default_factory=list)
+    obs: Moments | None = None
 
 
 class FedServer:
@@ -87,6 +91,9 @@ class FedServer:
         if not agent_ids:
             raise ValueError("the server needs at least one agent id")
         self.cfg, self.agent_ids, self.log = cfg, sorted(agent_ids), log
+        if cfg.obs_norm and state.obs is None:
+            raise ConfigError("obs_norm is on, but the server state has no observation moments "
+                              "(an initial checkpoint written without obs_norm?)")
         self.strategy = SERVER_STRATEGIES[cfg.algo](cfg, log)
         self.step_rule = STEP_RULES[cfg.step](cfg)
         self.state = state
@@ -96,10 +103,14 @@ class FedServer:
         self._reset_round()
 
     @classmethod
-    def fresh(cls, cfg: ServerConfig, agent_ids: list[int], theta0: np.ndarray, **kw) -> "FedServer":
+    def fresh(cls, cfg: ServerConfig, agent_ids: list[int], theta0: np.ndarray, obs_dim: int | None = None,
+              **kw) -> "FedServer":
+        """Round 0; ``obs_dim`` is needed with ``obs_norm`` (the model-agnostic server cannot know it)."""
         rng = np.random.default_rng(cfg.seed)
+        if cfg.obs_norm and obs_dim is None:
+            raise ValueError("obs_norm needs the observation dimension")
         st = ServerState(np.asarray(theta0, dtype=np.float64).copy(), np.zeros(theta0.size), 0,
-                         rng.bit_generator.state)
+                         rng.bit_generator.state, obs=Moments.empty((obs_dim,)) if cfg.obs_norm else None)
         return cls(cfg, agent_ids, st, **kw)
 
     # ---- round life cycle -------------------------------------------------------------
@@ -129,7 +140,8 @@ class FedServer:
         self.round_open = True
         self.expect_kind = self.strategy.uplink_kind
         used = {"used": ",".join(map(str, self.state.used))} if self.state.used else {}
-        msg = make("global", self.cfg.algo, rnd, [self.state.theta, self.state.y],
+        obs = self.state.obs.vector() if self.state.obs is not None else None
+        msg = make("global", self.cfg.algo, rnd, [self.state.theta, self.state.y], stats=obs,
                    agents=",".join(map(str, self.selected)), **used)
         return self._send(msg)
 
@@ -177,7 +189,21 @@ class FedServer:
             if key in msg.extra and not _parses(msg.extra[key], parse):
                 return f"malformed: {who} label {key}={msg.extra[key][:20]!r} is not a finite {parse.__name__}"
         bad = _implausible(msg)
-        return f"malformed: {who}: {bad}" if bad else None
+        return f"malformed: {who}: {bad}" if bad else self._check_stats(msg, who)
+
+    def _check_stats(self, msg: Envelope, who: str) -> str | None:
+        """A round's first replies carry their batch's observation moments iff the server
+        normalises; the count must be the batch's size, so no agent outweighs its samples."""
+        want = self.state.obs is not None and self.ask is None
+        got = msg.moments
+        if not want:
+            return None if got is None else f"wrong size: {who} carries stats={msg.stats.size}, none expected"
+        width = self.state.obs.vector().size
+        if got is None or msg.stats.size != width:
+            return f"wrong size: {who} stats={msg.stats.size}, observation moments take {width}"
+        if str(int(got.count)) != msg.extra.get("steps"):
+            return f"malformed: {who} moments of {got.count:g} observations, the batch has steps={msg.extra.get('steps')}"
+        return None
 
     def _phase_agents(self) -> list[int]:
         """Who must answer now: the selected agents, or those a later phase asked."""
@@ -238,6 +264,8 @@ class FedServer:
             gain=step.gain, ls_tries=step.tries, ls_fraction=step.fraction,
             explained_variance=_mean(msgs, "ev"), saturation=_mean(msgs, "sat"))
         self.state.theta, self.state.y, self.state.used = step.theta, y, res.participants
+        for m in msgs if self.state.obs is not None else []:
+            self.state.obs = self.state.obs.merge(m.moments)
         self.state.round = res.round
         self.state.rng_state = self.rng.bit_generator.state
         self._reset_round()

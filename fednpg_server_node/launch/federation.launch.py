@@ -18,7 +18,7 @@ from fednpg_server_node import checkpoint
 from fednpg_server_node.config import ServerConfig
 
 ARGS = {"env": "Swimmer-v4", "agents": "4", "algo": "admm", "iterations": "10", "seed": "0",
-        "run_dir": "runs/launch", "round_timeout_s": "300.0"}
+        "run_dir": "runs/launch", "round_timeout_s": "300.0", "obs_norm": "false"}
 
 
 def _nodes(context):
@@ -26,11 +26,14 @@ def _nodes(context):
     n, seed, run_dir = int(a["agents"]), int(a["seed"]), Path(a["run_dir"]).resolve()
     hidden = tuple(task_defaults(a["env"])["hidden"])
     ck = checkpoint.path_for(run_dir / "checkpoints", 0)
-    write_initial_checkpoint(ck, a["env"], hidden, seed, ServerConfig(algo=a["algo"], seed=seed), list(range(n)),
+    obs_norm = a["obs_norm"].lower() in ("true", "1")
+    write_initial_checkpoint(ck, a["env"], hidden, seed, ServerConfig(algo=a["algo"], seed=seed, obs_norm=obs_norm),
+                             list(range(n)),
                              {"algo": a["algo"], "env": a["env"], "seed": seed})
     server = Node(package="fednpg_server_node", executable="fednpg_server", output="screen", parameters=[{
         "run_dir": str(run_dir), "checkpoint": str(ck), "agents": list(range(n)), "algo": a["algo"],
-        "iterations": int(a["iterations"]), "seed": seed, "round_timeout_s": float(a["round_timeout_s"])}])
+        "iterations": int(a["iterations"]), "seed": seed, "round_timeout_s": float(a["round_timeout_s"]),
+        "obs_norm": obs_norm}])
     agents = [Node(package="fednpg_agent_node", executable="fednpg_agent", namespace=f"robot_{i}", output="screen",
                    parameters=[{"agent_id": i, "seed": seed, "env_id": a["env"], "algo": a["algo"]}])
               for i in range(n)]

@@ -4,7 +4,7 @@ Layout of every fednpg/1 message::
 
     layout.dim[0] = (label=<envelope label>, size=rows, stride=rows * d)
     layout.dim[1] = (label="d",              size=d,    stride=d)
-    layout.data_offset = 0,  data = rows, row-major
+    layout.data_offset = 0,  data = rows, row-major, then the label's ``stats=K`` floats
 
 Speed matters at d = 727,074 (11.6 MB per message), so both directions avoid per-element
 Python work: ``to_msg`` fills the field's ``array.array('d')`` straight from the numpy
@@ -39,6 +39,8 @@ def to_msg(env: Envelope) -> Float64MultiArray:
     msg.layout.data_offset = 0
     data = array.array("d")
     data.frombytes(memoryview(rows).cast("B"))
+    if env.stats.size:
+        data.frombytes(memoryview(np.ascontiguousarray(env.stats, dtype=np.float64)).cast("B"))
     msg.data = data
     return msg
 

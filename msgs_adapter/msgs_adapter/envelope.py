@@ -8,6 +8,9 @@ speak (and validate) exactly the same protocol. The label travels in
 
 ``d`` is the width of every payload row: the policy's dimension for vector kinds, the
 number of scalars for the line search's (``curv``: 1, ``trial``/``lsgain``: the steps tried).
+With ``stats=K`` the payload ends with a block of K more floats after the rows: observation
+moments (``moments.py``), on a round's global broadcast (the merged statistics the policy
+normalises its input with) and on an agent's first reply (those of the batch it sampled).
 """
 from __future__ import annotations
 
@@ -15,6 +18,8 @@ import zlib
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from .moments import Moments
 
 VERSION = "fednpg/1"
 REQUIRED_KEYS = ("kind", "algo", "round", "d")
@@ -35,6 +40,7 @@ KIND_ROWS: dict[str, int | None] = {
     "lsgain": 2,   # agent -> server: surrogate gains, then mean KLs, at each s_j (n wide)
 }
 AGENT_KINDS = frozenset({"update", "hessian", "grad", "fvp", "delta", "curv", "lsgain"})
+STATS_KINDS = frozenset({"global", "update", "hessian", "grad", "delta"})  # may end with a stats block
 MAX_TRIALS = 64    # widest trial an agent evaluates (the server's ls_steps is at most this)
 
 
@@ -44,7 +50,7 @@ class EnvelopeError(ValueError):
 
 @dataclass(frozen=True)
 class Envelope:
-    """One protocol message. ``rows`` is a (rows, d) float64 array."""
+    """One protocol message. ``rows`` is a (rows, d) float64 array, ``stats`` the optional block."""
 
     kind: str
     algo: str
@@ -53,10 +59,16 @@ class Envelope:
     rows: np.ndarray
     agent: int | None = None
     extra: dict[str, str] = field(default_factory=dict)
+    stats: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     @property
     def payload_bytes(self) -> int:
-        return int(self.rows.size) * 8
+        return int(self.rows.size + self.stats.size) * 8
+
+    @property
+    def moments(self) -> Moments | None:
+        """The stats block as observation moments (validated by ``build``), if there is one."""
+        return Moments.from_vector(self.stats) if self.stats.size else None
 
     def label(self) -> str:
         parts = [VERSION, f"kind={self.kind}", f"algo={self.algo}", f"round={self.round}"]
@@ -124,15 +136,25 @@ def build(label: str, data: np.ndarray, shape: tuple[int, ...] | None = None) ->
     n_rows = expected_rows(kind, d)
     if shape is not None and tuple(shape) != (n_rows, d):
         raise EnvelopeError(f"dims say {tuple(shape)}, kind={kind} with d={d} needs ({n_rows}, {d})")
+    k = _as_int(meta, "stats") if "stats" in meta else 0
+    if k and kind not in STATS_KINDS:
+        raise EnvelopeError(f"kind={kind} carries no stats block, the label says stats={k}")
     flat = np.asarray(data, dtype=np.float64).reshape(-1)
-    if flat.size != n_rows * d:
-        raise EnvelopeError(f"payload has {flat.size} values, kind={kind} with d={d} needs {n_rows * d}")
+    if flat.size != n_rows * d + k:
+        tail = f" + stats={k}" if k else ""
+        raise EnvelopeError(f"payload has {flat.size} values, kind={kind} with d={d}{tail} needs {n_rows * d + k}")
     if not np.isfinite(flat).all():
         bad = int(np.count_nonzero(~np.isfinite(flat)))
         raise EnvelopeError(f"payload has {bad} non-finite value(s)")
     if "crc" in meta and meta["crc"] != checksum(flat):
         raise EnvelopeError(f"payload does not match its checksum crc={meta['crc']} (altered after it was sent)")
-    return Envelope(kind, algo, rnd, d, flat.reshape(n_rows, d), agent, meta)
+    stats = flat[n_rows * d:]
+    if k:
+        try:
+            Moments.from_vector(stats)
+        except ValueError as err:
+            raise EnvelopeError(f"stats block: {err}") from None
+    return Envelope(kind, algo, rnd, d, flat[:n_rows * d].reshape(n_rows, d), agent, meta, stats)
 
 
 def checksum(data: np.ndarray) -> str:
@@ -141,15 +163,19 @@ def checksum(data: np.ndarray) -> str:
 
 
 def make(kind: str, algo: str, rnd: int, rows: np.ndarray | list[np.ndarray],
-         agent: int | None = None, **extra: str) -> Envelope:
+         agent: int | None = None, stats: np.ndarray | None = None, **extra: str) -> Envelope:
     """Build an outgoing Envelope from vectors (checked the same way as incoming ones).
 
-    Every message carries ``crc=`` (CRC-32 of its payload) in its label.
+    Every message carries ``crc=`` (CRC-32 of its whole payload) in its label.
     """
     arr = np.ascontiguousarray(np.vstack(rows) if isinstance(rows, list) else rows, dtype=np.float64)
     if arr.ndim == 1:
         arr = arr[None, :]
     d = arr.shape[1]
-    env = Envelope(kind, algo, int(rnd), int(d), arr, agent,
-                   {**{k: str(v) for k, v in extra.items()}, "crc": checksum(arr)})
-    return build(env.label(), arr, arr.shape)
+    labels = {k: str(v) for k, v in extra.items()}
+    flat = arr
+    if stats is not None and np.size(stats):
+        labels["stats"] = str(np.size(stats))
+        flat = np.concatenate([arr.ravel(), np.asarray(stats, dtype=np.float64).ravel()])
+    env = Envelope(kind, algo, int(rnd), int(d), arr, agent, {**labels, "crc": checksum(flat)})
+    return build(env.label(), flat, arr.shape)

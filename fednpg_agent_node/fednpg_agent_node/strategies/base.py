@@ -31,6 +31,8 @@ class AgentStrategy:
 
     def uplink(self, agent: int, rnd: int, prob: LocalProblem, theta: np.ndarray, y: np.ndarray,
                extra: dict) -> Envelope:
+        """The round's first reply; pass ``extra`` (label values, and the ``stats`` block of
+        the batch's observation moments when the server normalises) to ``make`` unchanged."""
         raise NotImplementedError
 
     def answer(self, agent: int, msg: Envelope, prob: LocalProblem) -> Envelope:
