@@ -20,6 +20,7 @@ from fednpg_server_node.server import FedServer, RoundResult  # noqa: E402
 from msgs_adapter.codec import to_msg  # noqa: E402
 from msgs_adapter.envelope import Envelope, make  # noqa: E402
 from msgs_adapter.mcap_io import SplitWriter, Topic, type_hash  # noqa: E402
+from msgs_adapter.moments import Moments  # noqa: E402
 
 VEC = "std_msgs/msg/Float64MultiArray"
 QOS = "- history: unknown\n  depth: 0\n  reliability: reliable\n  durability: volatile\n"
@@ -47,7 +48,11 @@ def fake_reply(algo: str, b: Envelope, agent: int, rng: np.random.Generator, h: 
         return make("lsgain", algo, rnd, [s * c - 0.25 * s * s * c, 0.5 * s * s * c], agent=agent)
     g = rng.standard_normal(d)
     if algo == "admm":
-        return make("update", algo, rnd, [np.linalg.solve(h, g), g], agent=agent, eps=1, ret="1.0", steps=10)
+        stats = None
+        if b.moments is not None:  # the moments of 10 made-up observations
+            stats = Moments.of(rng.standard_normal((10, b.moments.mean.size)) + agent).vector()
+        return make("update", algo, rnd, [np.linalg.solve(h, g), g], agent=agent, eps=1, ret="1.0", steps=10,
+                    stats=stats)
     if algo == "fednpg":
         return make("hessian", algo, rnd, [g[None, :], h], agent=agent)
     if algo == "fednpg-cg":
@@ -68,7 +73,7 @@ def synthetic_run(out: Path, algo: str = "admm", rounds: int = 3, agents: int = 
     for _ in range(agents):
         a = rng.standard_normal((d, d))
         hs.append(a @ a.T + d * np.eye(d))
-    srv = FedServer.fresh(cfg.server, list(range(agents)), rng.standard_normal(d))
+    srv = FedServer.fresh(cfg.server, list(range(agents)), rng.standard_normal(d), obs_dim=3)
     w = SplitWriter(out / "traffic.mcap")
     t = [1_000]
     probe = None
@@ -92,9 +97,7 @@ def synthetic_run(out: Path, algo: str = "admm", rounds: int = 3, agents: int = 
             if isinstance(out_, RoundResult):
                 break
             b = out_
-    st = srv.state
-    put("/fednpg/global", make("global", algo, st.round + 1, [st.theta, st.y],
-                                    agents=",".join(map(str, range(agents))), done=1))
+    put("/fednpg/global", srv.closing())
     w.close()
     return out / "traffic.mcap"
 

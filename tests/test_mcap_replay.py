@@ -229,3 +229,40 @@ def test_a_curvature_reply_after_the_trial_is_a_note_not_a_divergence(tmp_path):
     assert any(p.agent == 0 and "after the server's trial" in p.detail for p in notes), summary(report)
     assert not [p for p in report.problems if p.what in ("divergence", "injected") and p.round == 2 and
                 "trial" in p.detail], summary(report)
+
+
+def _relabel(env, stats):
+    extra = {k: v for k, v in env.extra.items() if k not in ("stats", "crc")}
+    return cdr(make(env.kind, env.algo, env.round, list(env.rows), agent=env.agent, stats=stats, **extra))
+
+
+def test_observation_moments_are_replayed_and_audited(tmp_path):
+    log = synthetic_run(tmp_path / "r", "admm", rounds=3, d=D, obs_norm=True)
+    report = run_replay(log)
+    assert report.passed and report.max_error == 0.0, summary(report)
+    a = audit(log)
+    assert all(a.rounds[k].stats == 7 for k in (1, 2, 3))  # 1 + 2 x obs_dim 3
+    assert all(b.payload == a.theory(a.rounds[k]) for k in (1, 2, 3) for b in a.rounds[k].agents.values())
+
+
+@pytest.mark.parametrize("who", ["agent", "server"])
+def test_altered_moments_diverge_at_the_next_global(tmp_path, who):
+    """An agent's moments re-signed with a fresh crc, or a server that broadcast other
+    moments than the merge: the round-3 global's moments no longer fit the recompute."""
+    log = synthetic_run(tmp_path / "r", "admm", rounds=3, d=D, obs_norm=True)
+
+    def edit(msgs):
+        if who == "agent":
+            i = next(i for i in updates(msgs, rnd=2, agent=1) if label_of(msgs[i][-1])["kind"] == "update")
+        else:
+            i = next(i for i, m in enumerate(msgs) if label_of(m[-1]).get("kind") == "global"
+                     and label_of(m[-1])["round"] == "3")
+        env = from_cdr(msgs[i][-1])
+        stats = env.stats.copy()
+        stats[1] += 0.5  # the first mean
+        msgs[i] = (*msgs[i][:-1], _relabel(env, stats))
+        return msgs
+
+    report = run_replay(tamper(tmp_path, log, edit))
+    first = report.first_divergence()
+    assert not report.passed and first.round == 2 and "theta^2" in first.detail, summary(report)

@@ -94,6 +94,16 @@ def test_from_cdr_of_serialized_message():
     assert np.array_equal(back.rows, env.rows)
 
 
+def test_stats_block_follows_the_rows_through_cdr():
+    stats = np.concatenate([[64.0], rng.standard_normal(4), rng.random(4)])
+    env = make("global", "admm", 3, [rng.standard_normal(9), rng.standard_normal(9)], stats=stats, agents="0")
+    msg = to_msg(env)
+    assert len(msg.data) == 2 * 9 + 9 and msg.layout.dim[0].size == 2 and msg.layout.dim[1].size == 9
+    back = from_cdr(serialize_message(msg))
+    assert back.label() == env.label() and "stats=9" in back.label()
+    assert np.array_equal(back.rows, env.rows) and np.array_equal(back.stats, stats)
+
+
 # --- rejections: each is an EnvelopeError with a one-line reason -------------------------
 
 def _good() -> Float64MultiArray:

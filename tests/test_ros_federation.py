@@ -23,15 +23,16 @@ def thetas(run_dir, rounds):
     return [checkpoint.load(checkpoint.path_for(run_dir / "checkpoints", k))[0] for k in rounds]
 
 
-@pytest.mark.parametrize("overrides", [{}, {"agents": 4, "fraction": 0.5, "iterations": 4}],
-                         ids=["all-agents", "agent-selection"])
+@pytest.mark.parametrize("overrides", [{}, {"agents": 4, "fraction": 0.5, "iterations": 4, "obs_norm": True}],
+                         ids=["all-agents", "agent-selection+obs-norm"])
 def test_ros_run_is_bit_identical_to_simulator(tmp_path, overrides):
     """Same seed and config: the ROS federation's theta after every round == the simulator's.
 
     Bit-identical, not merely close: both drive the same core objects with the same
     random streams, with one torch and one BLAS thread, and the wire carries float64
     bytes unchanged. Under agent selection the left-out agents' dual updates (driven by
-    the broadcasts they hear) must also agree, or y would differ from round 3 on.
+    the broadcasts they hear) must also agree, or y would differ from round 3 on; with
+    observation normalisation, so must the merged moments every policy normalises with.
     """
     cfg = from_dict({**SWIMMER_3, **overrides})
     assert run(cfg, tmp_path / "ros", LaunchOptions(round_timeout_s=120, domain_id=fresh_domain(),
@@ -40,6 +41,8 @@ def test_ros_run_is_bit_identical_to_simulator(tmp_path, overrides):
     rounds = list(range(1, cfg.iterations + 1))
     for ros, sim in zip(thetas(tmp_path / "ros", rounds), thetas(tmp_path / "sim", rounds), strict=True):
         assert np.array_equal(ros.theta, sim.theta) and np.array_equal(ros.y, sim.y)
+        assert (ros.obs is None) == (sim.obs is None) and (ros.obs is None or np.array_equal(
+            ros.obs.vector(), sim.obs.vector()))
     strip = lambda rows: [{k: v for k, v in r.items() if k != "wall_time_s"} for r in rows]  # noqa: E731
     assert strip(metrics_rows(tmp_path / "ros")) == strip(metrics_rows(tmp_path / "sim"))
     assert not our_processes(tmp_path / "ros")

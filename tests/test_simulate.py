@@ -154,3 +154,21 @@ def test_an_agent_that_misses_a_broadcast_says_so():
                     server.offer(reply)
         server.close_phase()
     assert log == ["agent 0: missed the broadcast of round 2: its lambda_i misses 1 dual update(s)"]
+
+
+@pytest.mark.parametrize("algo", ["admm", "fednpg-cg", "fedppo"])
+def test_observation_normalisation_merges_every_batch_and_costs_o_obs_dim(tmp_path, algo):
+    """With obs_norm the server's moments count every observation every agent sampled, every
+    agent normalises with them from round 2 on (so the run changes), and the uplink grows by
+    exactly one moments block (1 + 2 x 8 floats for Swimmer's 8 observation dims)."""
+    cfg = {**SMALL, "iterations": 3, "algo": algo, "cg_iters": 4}
+    plain = simulate(from_dict(cfg), tmp_path / "plain", progress=False)
+    normed = simulate(from_dict({**cfg, "obs_norm": True}), tmp_path / "normed", progress=False)
+    st = checkpoint.load(checkpoint.path_for(tmp_path / "normed" / "checkpoints", 3))[0]
+    assert st.obs.count == 3 * 2 * 300 and st.obs.mean.shape == (8,)
+    assert np.array_equal(plain[0].theta, normed[0].theta)    # round 1 samples raw observations
+    assert not np.array_equal(plain[-1].theta, normed[-1].theta)
+    for p, n in zip(plain, normed):
+        if p.cg_iterations == n.cg_iterations:
+            assert {a: b - 8 * 17 for a, b in n.uplink_bytes.items()} == p.uplink_bytes
+    assert checkpoint.load(checkpoint.path_for(tmp_path / "plain" / "checkpoints", 3))[0].obs is None

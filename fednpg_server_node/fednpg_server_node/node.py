@@ -26,7 +26,7 @@ from std_msgs.msg import Float64MultiArray, String  # noqa: E402
 from msgs_adapter import qos  # noqa: E402
 from msgs_adapter.checks import ConfigError  # noqa: E402
 from msgs_adapter.codec import from_msg, to_msg  # noqa: E402
-from msgs_adapter.envelope import EnvelopeError, make  # noqa: E402
+from msgs_adapter.envelope import EnvelopeError  # noqa: E402
 from msgs_adapter.node_main import run_node  # noqa: E402
 
 from . import checkpoint  # noqa: E402
@@ -170,8 +170,7 @@ class ServerNode(Node):
     def _finish(self) -> None:
         """Tell the agents to stop (a final global with done=1), then leave spin()."""
         st = self.server.state
-        self.pub.publish(to_msg(make("global", self.cfg.algo, st.round + 1, [st.theta, st.y],
-                                     agents=",".join(map(str, self.server.agent_ids)), done=1)))
+        self.pub.publish(to_msg(self.server.closing()))
         self.pub.wait_for_all_acked(rclpy.duration.Duration(seconds=10))
         self.recorder.close()
         self.get_logger().info(f"finished {st.round} rounds; rejected {dict(st.rejected) or 'nothing'}")

@@ -145,6 +145,12 @@ class FedServer:
                    agents=",".join(map(str, self.selected)), **used)
         return self._send(msg)
 
+    def closing(self) -> Envelope:
+        """The final broadcast (``done=1``): the last theta, y and moments, and the agents stop."""
+        obs = self.state.obs.vector() if self.state.obs is not None else None
+        return make("global", self.cfg.algo, self.state.round + 1, [self.state.theta, self.state.y], stats=obs,
+                    agents=",".join(map(str, self.agent_ids)), done=1)
+
     def _send(self, msg: Envelope) -> Envelope:
         self.broadcast = msg
         self.downlink += msg.payload_bytes
