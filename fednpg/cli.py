@@ -8,7 +8,9 @@ from typing import Any
 
 import yaml
 
-from msgs_adapter.checks import ConfigError
+from fednpg_agent_node.state_io import StateError
+from fednpg_server_node.checkpoint import CheckpointError
+from msgs_adapter.checks import ConfigError, positive
 from msgs_adapter.envelope import EnvelopeError
 from msgs_adapter.mcap_io import LogError
 
@@ -61,12 +63,32 @@ def resolve(args: argparse.Namespace) -> RunConfig:
     return from_dict(values)
 
 
+def resumed(args: argparse.Namespace) -> RunConfig:
+    """A stopped run's own settings (its config.yaml); only --iterations may change, to extend it."""
+    from .runs import read_config, rewrite_settings
+    given = [k for k in ("config", "env", "agents", "algo", "seed", "fraction", "rho", "delta", "eta", "step",
+                         "steps", "hidden") if getattr(args, k) is not None] + (["set"] if args.set else [])
+    if given:
+        raise ConfigError(f"--resume continues {args.out} with its own config.yaml; only --iterations may be "
+                          f"given, not --{given[0]}")
+    if not (Path(args.out) / "config.yaml").is_file():
+        raise ConfigError(f"--resume: {args.out} is not a run directory (no config.yaml)")
+    cfg = read_config(args.out)
+    if args.iterations is not None and args.iterations != cfg.iterations:
+        positive("iterations", args.iterations, integer=True)
+        cfg.iterations = args.iterations
+        rewrite_settings(Path(args.out), cfg)
+    return cfg
+
+
 def cmd_simulate(args: argparse.Namespace) -> int:
+    from .pool import worker_count
     from .simulate import simulate
-    cfg = resolve(args)
-    results = simulate(cfg, args.out, progress=not args.quiet)
-    last = results[-1]
-    print(f"done: {len(results)} rounds, last mean return {last.mean_return:.2f}, run directory {args.out}")
+    cfg = resumed(args) if args.resume else resolve(args)
+    results = simulate(cfg, args.out, progress=not args.quiet, workers=worker_count(args.workers, cfg.agents),
+                       resume=args.resume)
+    ret = f"last mean return {results[-1].mean_return:.2f}" if results else "nothing left to run"
+    print(f"done: round {cfg.iterations} of {cfg.iterations}, {len(results)} run now, {ret}, run directory {args.out}")
     return 0
 
 
@@ -102,6 +124,11 @@ def parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
     s = sub.add_parser("simulate", help="run a federation in one process (no ROS)")
     add_run_options(s)
+    s.add_argument("--workers", default="auto",
+                   help="processes the agents run in: auto (one per core, at most N) or a number; "
+                        "the results are bit-identical whatever the number")
+    s.add_argument("--resume", action="store_true",
+                   help="continue the stopped run in --out from its last resume point (bit for bit)")
     s.set_defaults(func=cmd_simulate)
     r = sub.add_parser("run", help="run a real ROS 2 federation: server + N agent processes")
     add_run_options(r)
@@ -132,7 +159,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     try:
         return args.func(args)
-    except (ConfigError, EnvelopeError, LogError) as err:
+    except (ConfigError, EnvelopeError, LogError, CheckpointError, StateError) as err:
         print(f"fednpg: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

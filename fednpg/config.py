@@ -20,7 +20,7 @@ from msgs_adapter.checks import ConfigError, positive
 
 AGENT_KEYS = {f.name for f in dataclasses.fields(AgentConfig)} - {"env_id", "algo"}
 SERVER_KEYS = {f.name for f in dataclasses.fields(ServerConfig)} - {"algo", "seed"}
-RUN_KEYS = {"env", "agents", "iterations", "seed", "algo", "keep_checkpoints", "name"}
+RUN_KEYS = {"env", "agents", "iterations", "seed", "algo", "keep_checkpoints", "checkpoint_every", "name"}
 # cg_iters/cg_tol exist on both sides: one setting drives the local and the distributed CG.
 ALL_KEYS = AGENT_KEYS | SERVER_KEYS | RUN_KEYS
 
@@ -33,6 +33,7 @@ class RunConfig:
     seed: int = 0
     algo: str = "admm"
     keep_checkpoints: int = 5          # newest per-round server checkpoints kept; 0 keeps all
+    checkpoint_every: int = 10         # simulator: a resume point (server and agents) every this many rounds
     name: str = ""
     agent: AgentConfig = field(default_factory=AgentConfig)
     server: ServerConfig = field(default_factory=ServerConfig)
@@ -63,7 +64,7 @@ def from_dict(values: dict[str, Any]) -> RunConfig:
     merged = {k: v for k, v in task_defaults(env).items() if k in ALL_KEYS}
     merged.update({k: v for k, v in values.items() if v is not None})
     run = {k: merged[k] for k in RUN_KEYS if k in merged}
-    for key in ("agents", "iterations"):
+    for key in ("agents", "iterations", "checkpoint_every"):
         if key in run:
             positive(key, run[key], integer=True)
     keep = run.get("keep_checkpoints", 5)

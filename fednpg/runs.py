@@ -20,6 +20,16 @@ def write_config(out: Path, cfg: RunConfig, extra: dict | None = None) -> None:
     (out / "config.yaml").write_text(yaml.safe_dump(doc, sort_keys=False))
 
 
+def rewrite_settings(out: Path, cfg: RunConfig) -> None:
+    """Replace a run's settings (a resumed run extended to more rounds), keeping the rest."""
+    path = out / "config.yaml"
+    doc = yaml.safe_load(path.read_text())
+    doc["settings"] = cfg.to_dict()
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(yaml.safe_dump(doc, sort_keys=False))
+    tmp.replace(path)
+
+
 def read_config(run: str | Path) -> RunConfig:
     doc = yaml.safe_load((Path(run) / "config.yaml").read_text())
     return from_dict(doc["settings"])

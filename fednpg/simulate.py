@@ -1,62 +1,121 @@
 """In-process federation: N FedAgent objects and one FedServer, exchanging Envelopes.
 
-The ROS deployment drives the very same objects over DDS; tests/test_ros_matches_sim.py
-holds the two to the same theta sequence.
+The ROS deployment drives the very same objects over DDS; tests/test_ros_federation.py
+holds the two to the same theta sequence. The agents may run in worker processes
+(``pool.py``), bit-identically. Every ``checkpoint_every`` rounds, and after the last, a
+resume point (the server's state and every agent's, ``checkpoints/resume/round_K/``) is
+written, so a run killed at any moment continues from there with ``resume=True`` and gives
+the metrics an uninterrupted run would have given, bit for bit.
 """
 from __future__ import annotations
 
+import os
+import shutil
 from pathlib import Path
 
-from fednpg_agent_node.agent import FedAgent, limit_threads
+from fednpg_agent_node import state_io
+from fednpg_agent_node.agent import limit_threads, policy_spec
+from fednpg_server_node import checkpoint
 from fednpg_server_node.run_log import Progress, RunRecorder
 from fednpg_server_node.server import FedServer, RoundResult
+from msgs_adapter.checks import ConfigError
 
 from .config import RunConfig
+from .pool import AgentPool
 from .runs import write_config
+
+KEEP_RESUME_POINTS = 2
 
 
 def checkpoint_meta(cfg: RunConfig) -> dict:
     return {"algo": cfg.algo, "env": cfg.env, "agents": list(range(cfg.agents)), "seed": cfg.seed}
 
 
-def build(cfg: RunConfig) -> tuple[list[FedAgent], FedServer]:
+def build(cfg: RunConfig, workers: int = 1) -> tuple[AgentPool, FedServer]:
     """The agents and a fresh server; theta^0 is the policy's seeded init."""
-    agents = [FedAgent(i, cfg.agent, cfg.seed) for i in range(cfg.agents)]
-    theta0 = agents[0].spec.init_theta(cfg.seed)
-    return agents, FedServer.fresh(cfg.server, [a.id for a in agents], theta0, agents[0].spec.obs_dim)
+    spec = policy_spec(cfg.env, cfg.agent.hidden, cfg.agent.mean_output)
+    pool = AgentPool(cfg.agent, list(range(cfg.agents)), cfg.seed, workers)
+    try:
+        return pool, FedServer.fresh(cfg.server, pool.ids, spec.init_theta(cfg.seed), spec.obs_dim)
+    except BaseException:
+        pool.close()
+        raise
 
 
-def run_round(agents: list[FedAgent], server: FedServer) -> RoundResult:
+def run_round(pool: AgentPool, server: FedServer) -> RoundResult:
     """One round, every phase: broadcast, local steps, aggregation."""
     msg = server.open_round()
     while True:
-        for agent in agents:
-            reply = agent.handle(msg)
-            if reply is not None:
-                reason = server.offer(reply)
-                if reason is not None:
-                    raise RuntimeError(f"in-process update rejected: {reason}")
+        for reply in pool.handle(msg):
+            reason = server.offer(reply)
+            if reason is not None:
+                raise RuntimeError(f"in-process update rejected: {reason}")
         nxt = server.close_phase()
         if isinstance(nxt, RoundResult):
             return nxt
         msg = nxt if nxt is not None else msg
 
 
-def simulate(cfg: RunConfig, out: str | Path, progress: bool = True) -> list[RoundResult]:
+def _points(out: Path) -> Path:
+    return out / "checkpoints" / "resume"
+
+
+def save_resume_point(out: Path, pool: AgentPool, server: FedServer, meta: dict) -> Path:
+    """Written into a temp directory and renamed, so a point is complete or absent."""
+    base = _points(out)
+    final = base / f"round_{server.state.round:06d}"
+    tmp = base / f".{final.name}.tmp"
+    shutil.rmtree(tmp, ignore_errors=True)
+    checkpoint.save(tmp / "server.npz", server.state, meta)
+    for agent_id, st in pool.states().items():
+        state_io.save(tmp / f"agent_{agent_id}.npz", st)
+    shutil.rmtree(final, ignore_errors=True)
+    os.replace(tmp, final)
+    for old in sorted(base.glob("round_*"))[:-KEEP_RESUME_POINTS]:
+        shutil.rmtree(old, ignore_errors=True)
+    return final
+
+
+def latest_resume_point(out: Path) -> Path | None:
+    found = sorted(_points(out).glob("round_*"))
+    return found[-1] if found else None
+
+
+def _resume(cfg: RunConfig, out: Path, pool: AgentPool, server: FedServer) -> FedServer:
+    point = latest_resume_point(out)
+    if point is None:
+        raise ConfigError(f"{out} has no resume point (checkpoints/resume/round_*): nothing to resume")
+    state, _ = checkpoint.load(point / "server.npz")
+    pool.restore({i: state_io.load(point / f"agent_{i}.npz") for i in pool.ids})
+    return FedServer(cfg.server, pool.ids, state)
+
+
+def simulate(cfg: RunConfig, out: str | Path, progress: bool = True, workers: int = 1,
+             resume: bool = False) -> list[RoundResult]:
+    """Run (or with ``resume``, continue) the federation; the results of the rounds run now."""
     limit_threads(1)
-    agents, server = build(cfg)
     out = Path(out)
-    write_config(out, cfg)
-    rec = RunRecorder(out, cfg.keep_checkpoints, checkpoint_meta(cfg))
-    bar = Progress(cfg.iterations) if progress else None
-    results = []
+    if not resume:
+        write_config(out, cfg)
+    results: list[RoundResult] = []
+    pool, server = build(cfg, workers)
     try:
-        for _ in range(cfg.iterations):
-            res = run_round(agents, server)
-            row = rec.record(res, server)
-            results.append(res)
-            if bar:
-                bar.show(row)
+        if resume:
+            server = _resume(cfg, out, pool, server)
+        meta = checkpoint_meta(cfg)
+        rec = RunRecorder(out, cfg.keep_checkpoints, meta, append=resume, upto=server.state.round)
+        bar = Progress(cfg.iterations, start=server.state.round) if progress else None
+        try:
+            while server.state.round < cfg.iterations:
+                res = run_round(pool, server)
+                row = rec.record(res, server)
+                results.append(res)
+                if res.round % cfg.checkpoint_every == 0 or res.round == cfg.iterations:
+                    save_resume_point(out, pool, server, meta)
+                if bar:
+                    bar.show(row)
+        finally:
+            rec.close()
     finally:
-        rec.close()
+        pool.close()
     return results

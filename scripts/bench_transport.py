@@ -67,7 +67,8 @@ def compute_per_round(env_id: str, n: int, cores: int) -> float:
     from fednpg.simulate import build
     from fednpg_agent_node.agent import limit_threads
     limit_threads(1)
-    agents, server = build(from_dict({"env": env_id, "agents": 1, "iterations": 2}))
+    pool, server = build(from_dict({"env": env_id, "agents": 1, "iterations": 2}))
+    agents = pool.agents
     server.offer(agents[0].handle(server.open_round()))  # warm-up round (allocations)
     server.close_phase()
     msg = server.open_round()

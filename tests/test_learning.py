@@ -16,8 +16,9 @@ from fednpg.simulate import build, run_round
 
 def test_swimmer_admm_learns():
     cfg = from_dict({"env": "Swimmer-v4", "agents": 3, "iterations": 8, "seed": 0, "steps": 1000})
-    agents, server = build(cfg)
-    returns = [run_round(agents, server).mean_return for _ in range(cfg.iterations)]
+    pool, server = build(cfg)
+    agents = pool.agents
+    returns = [run_round(pool, server).mean_return for _ in range(cfg.iterations)]
     assert np.mean(returns[-3:]) > 18.0, returns
     assert np.mean(returns[-3:]) > returns[0] + 12.0, returns
 
@@ -35,10 +36,11 @@ def test_no_late_divergence_over_200_rounds(settings):
     does not see pile up when damping is small and the step is not sized on the direction
     taken. Measured with today's defaults: max KL 0.013, ||theta|| 6.9 -> 8.8."""
     cfg = from_dict({"env": "Swimmer-v4", "agents": 1, "seed": 0, "steps": 128, "hidden": [16, 16], **settings})
-    agents, server = build(cfg)
+    pool, server = build(cfg)
+    agents = pool.agents
     norms, kls = [np.linalg.norm(server.state.theta)], []
     for _ in range(200):
-        res = run_round(agents, server)
+        res = run_round(pool, server)
         kls.append(agents[0].problem.kl_to(res.theta))  # the step's KL, measured on its own batch
         norms.append(np.linalg.norm(res.theta))
         assert np.isfinite(res.theta).all()
@@ -56,8 +58,9 @@ def test_admm_weights_do_not_drift_where_the_batch_cannot_see(warm):
     which the batch's KL hardly constrains, and the weights grow without bound (over 2,000
     rounds at T = 1,024: 17 -> 117, and the return fell from 2,200 to 234)."""
     cfg = from_dict({"env": "Hopper-v4", "agents": 1, "seed": 0, "steps": 256, "cg_warm_start": warm})
-    agents, server = build(cfg)
+    pool, server = build(cfg)
+    agents = pool.agents
     start = np.linalg.norm(server.state.theta)
     for _ in range(150):
-        res = run_round(agents, server)
+        res = run_round(pool, server)
     assert np.linalg.norm(res.theta) < 1.05 * start, (start, np.linalg.norm(res.theta))

@@ -45,7 +45,9 @@ def test_run_directory_contents(tmp_path):
     assert [r["round"] for r in metrics] == ["1", "2", "3"]
     d = 8 * 8 + 8 + 8 * 8 + 8 + 8 * 2 + 2 + 2
     assert all(int(r["uplink_bytes_per_agent"]) == 2 * d * 8 + LINE_SEARCH_BYTES for r in metrics)
-    assert sorted(p.name for p in (run / "checkpoints").iterdir()) == ["round_000002.npz", "round_000003.npz"]
+    assert sorted(p.name for p in (run / "checkpoints").iterdir()) == ["resume", "round_000002.npz",
+                                                                       "round_000003.npz"]
+    assert sorted(p.name for p in (run / "checkpoints" / "resume").iterdir()) == ["round_000003"]
     assert main(["plot", str(run)]) == 0
     assert (run / "plots" / "rewards.png").stat().st_size > 1000
 
@@ -67,8 +69,9 @@ def test_fednpg_and_distributed_cg_give_the_same_updates():
     thetas = {}
     for algo in ("fednpg", "fednpg-cg"):
         cfg = from_dict({**base, "algo": algo, "cg_iters": 200, "cg_tol": 1e-30})
-        agents, server = build(cfg)
-        thetas[algo] = [run_round(agents, server).theta for _ in range(3)]
+        pool, server = build(cfg)
+        agents = pool.agents
+        thetas[algo] = [run_round(pool, server).theta for _ in range(3)]
     for a, b in zip(thetas["fednpg"], thetas["fednpg-cg"]):
         assert np.allclose(a, b, rtol=1e-7, atol=1e-9)
     assert not np.allclose(thetas["fednpg"][0], thetas["fednpg"][2])
@@ -86,9 +89,10 @@ def test_selection_runs_with_fewer_participants(tmp_path, algo):
 def test_selection_keeps_the_agents_and_the_server_in_step():
     """Under agent selection the server's cached y_i are the agents' own, and the duals of all
     agents sum to zero (the invariant behind y = mean y_i), at every round."""
-    agents, server = build(from_dict({**SMALL, "agents": 4, "fraction": 0.5}))
+    pool, server = build(from_dict({**SMALL, "agents": 4, "fraction": 0.5}))
+    agents = pool.agents
     for k in range(1, 6):
-        res = run_round(agents, server)
+        res = run_round(pool, server)
         admm = {a.id: a.strategy.admm for a in agents}
         heard = [s for s in admm.values() if s.lam is not None]  # an agent commits y_i at the next broadcast
         assert bool(heard) == (k > 1)
@@ -142,7 +146,8 @@ def test_existing_run_is_not_overwritten(tmp_path, capsys):
 
 def test_an_agent_that_misses_a_broadcast_says_so():
     """A missed broadcast is a missed dual update: the agent cannot repair it, it must say it."""
-    agents, server = build(from_dict({**SMALL, "agents": 2, "fraction": 0.5, "step": "paper"}))
+    pool, server = build(from_dict({**SMALL, "agents": 2, "fraction": 0.5, "step": "paper"}))
+    agents = pool.agents
     log: list[str] = []
     agents[0].strategy.log = log.append
     for _ in range(3):

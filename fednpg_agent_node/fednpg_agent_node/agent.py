@@ -24,6 +24,7 @@ from .config import AgentConfig
 from .local_problem import LocalProblem
 from .policy import GaussianPolicy, PolicySpec
 from .rollout import ObsNormalizer, make_env
+from .state_io import StateError
 from .strategies import AGENT_STRATEGIES
 
 
@@ -69,6 +70,35 @@ class FedAgent:
     @property
     def d(self) -> int:
         return self.spec.d
+
+    def _identity(self) -> list:
+        return [self.id, self.cfg.env_id, self.cfg.algo, self.d]
+
+    def state(self) -> dict:
+        """Everything that carries into the next round, taken between rounds (``state_io``):
+        the env's episode, the critic and its optimiser, the algorithm's state (lambda_i,
+        y_i), the random streams, and the last batch (the next broadcast's KL is measured on it)."""
+        p = self.problem
+        batch = None if p is None else {"theta": p.theta, "obs": p.obs.numpy(), "act": p.act.numpy(),
+                                        "adv": p.adv.numpy()}
+        return {"identity": self._identity(), "round": self.round, "collector": self.collector.state(),
+                "strategy": self.strategy.state(), "batch": batch, "direction": self._direction}
+
+    def restore(self, st: dict) -> None:
+        """Continue from ``state()``; StateError (one line) if it is another agent's or unusable."""
+        if st.get("identity") != self._identity():
+            raise StateError(f"agent state is of (agent, env, algo, d) = {st.get('identity')}, "
+                             f"this agent is {self._identity()}")
+        try:
+            self.collector.restore(st["collector"])
+            self.strategy.restore(st["strategy"])
+            b = st["batch"]
+            self.problem = None if b is None else LocalProblem(self.policy, b["theta"], b["obs"], b["act"], b["adv"],
+                                                               self.cfg.damping)
+            self._direction = st["direction"]
+            self.round, self._last, self.report = int(st["round"]), None, None
+        except (KeyError, TypeError, ValueError) as err:
+            raise StateError(f"agent {self.id}: state does not fit: {err!r}") from None
 
     def handle(self, msg: Envelope) -> Envelope | None:
         """Reply to a broadcast, or None when this agent is not asked.

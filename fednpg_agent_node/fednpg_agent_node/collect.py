@@ -33,6 +33,13 @@ class Collector:
         self.critic = Critic(spec.obs_dim, cfg.hidden, spec.activation, cfg.critic_lr, cfg.critic_epochs,
                              cfg.critic_minibatch, seed + 1, cfg.critic_normalize_targets)
 
+    def state(self) -> dict:
+        return {"sampler": self.sampler.state(), "critic": self.critic.state()}
+
+    def restore(self, st: dict) -> None:
+        self.sampler.restore(st["sampler"])
+        self.critic.restore(st["critic"])
+
     def collect(self, theta: np.ndarray, norm: ObsNormalizer | None = None) -> Collected:
         cfg, t0 = self.cfg, time.perf_counter()
         batch = self.sampler.sample(theta, cfg.steps, norm)

@@ -42,6 +42,23 @@ class Critic:
         self.normalize = normalize_targets
         self.targets = Moments.empty()
 
+    def state(self) -> dict:
+        t = self.targets
+        return {"params": _indexed(self.params), "m": _indexed(self.m), "v": _indexed(self.v), "t": self.t,
+                "rng": self.rng.bit_generator.state,
+                "targets": {"count": t.count, "mean": np.asarray(t.mean), "m2": np.asarray(t.m2)}}
+
+    def restore(self, st: dict) -> None:
+        for name in ("params", "m", "v"):
+            mine = getattr(self, name)
+            if len(st[name]) != len(mine) or any(st[name][str(i)].shape != p.shape for i, p in enumerate(mine)):
+                raise ValueError(f"critic {name} in the state do not fit this critic's layers")
+            setattr(self, name, [st[name][str(i)].copy() for i in range(len(mine))])
+        self.t = int(st["t"])
+        self.rng.bit_generator.state = st["rng"]
+        tg = st["targets"]
+        self.targets = Moments(float(tg["count"]), tg["mean"].copy(), tg["m2"].copy())
+
     def _forward(self, x: np.ndarray) -> tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]]]:
         """Output and, per hidden layer, (its input, the activation's slope)."""
         cache = []
@@ -99,6 +116,10 @@ class Critic:
             v += (1.0 - b2) * gr * gr
             p -= self.lr * (m / c1) / (np.sqrt(v / c2) + self.EPS)
         return float(np.mean(err * err))
+
+
+def _indexed(arrays: list[np.ndarray]) -> dict[str, np.ndarray]:
+    return {str(i): a for i, a in enumerate(arrays)}
 
 
 def explained_variance(pred: np.ndarray, target: np.ndarray) -> float:

@@ -7,10 +7,12 @@ The env persists across rounds, as in SB3: an episode may span two batches.
 """
 from __future__ import annotations
 
+import pickle
 import warnings
 from dataclasses import dataclass
 
 import gymnasium as gym
+import mujoco
 import numpy as np
 
 from msgs_adapter.checks import ConfigError
@@ -80,6 +82,20 @@ class Sampler:
         self.low, self.high = self.env.action_space.low, self.env.action_space.high
         self.obs, _ = self.env.reset()
         self.ep_len, self.ep_ret = 0, 0.0
+
+    def state(self) -> dict:
+        """What continues into the next round: the episode under way (the whole MjData, so
+        derived quantities a reward reads, e.g. Humanoid's centre of mass, are kept too),
+        the env's reset noise stream and our action noise stream."""
+        return {"mjdata": np.frombuffer(pickle.dumps(self.env.data), dtype=np.uint8),
+                "env_rng": self.env.np_random.bit_generator.state, "rng": self.rng.bit_generator.state,
+                "obs": self.obs, "ep_len": self.ep_len, "ep_ret": self.ep_ret}
+
+    def restore(self, st: dict) -> None:
+        mujoco.mj_copyData(self.env.data, self.env.model, pickle.loads(st["mjdata"].tobytes()))
+        self.env.np_random.bit_generator.state = st["env_rng"]
+        self.rng.bit_generator.state = st["rng"]
+        self.obs, self.ep_len, self.ep_ret = st["obs"], int(st["ep_len"]), float(st["ep_ret"])
 
     def sample(self, theta: np.ndarray, steps: int, norm: ObsNormalizer | None = None) -> Batch:
         spec = self.policy.spec

@@ -58,7 +58,7 @@ class ServerNode(Node):
         self.server = FedServer(self.cfg, [int(i) for i in ids], state, log=self.get_logger().warning)
         self.recorder = RunRecorder(self.run_dir, p["keep_checkpoints"], {**meta, "agents": self.server.agent_ids},
                                     append=state.round > 0)
-        self.progress = Progress(self.iterations)
+        self.progress = Progress(self.iterations, start=state.round)
         self.get_logger().info(f"{self.cfg.algo}: d={self.server.d}, agents {self.server.agent_ids}, "
                                f"from round {state.round} ({ck})")
         self.pub = self.create_publisher(Float64MultiArray, p["global_topic"], qos.large_vectors())

@@ -30,17 +30,23 @@ class RunRecorder:
     agents that took part in that round report it).
     """
 
-    def __init__(self, out: str | Path, keep_checkpoints: int, meta: dict, append: bool = False):
+    def __init__(self, out: str | Path, keep_checkpoints: int, meta: dict, append: bool = False,
+                 upto: int | None = None):
+        """``append``: continue an earlier run's metrics.csv, keeping its rows up to round
+        ``upto`` (those after it are run again from the resume point)."""
         self.out = Path(out)
         self.keep, self.meta = keep_checkpoints, meta
         (self.out / "checkpoints").mkdir(parents=True, exist_ok=True)
         path = self.out / "metrics.csv"
-        previous, header = [], COLUMNS
+        previous, header, dropped = [], COLUMNS, False
         if append and path.exists():
             with open(path) as f:
                 reader = csv.DictReader(f)
                 previous, header = list(reader), reader.fieldnames or COLUMNS
-        if previous and header != COLUMNS:  # written by an older version: same rows, today's columns
+            if upto is not None:
+                kept = [r for r in previous if int(r["round"]) <= upto]
+                previous, dropped = kept, len(kept) < len(previous)
+        if previous and (header != COLUMNS or dropped):  # older columns, or rows to run again
             tmp = path.with_name(path.name + ".tmp")
             with open(tmp, "w", newline="") as f:
                 w = csv.DictWriter(f, COLUMNS, restval="", extrasaction="ignore")
@@ -87,20 +93,24 @@ def _num(x: float) -> str:
 
 
 class Progress:
-    """One line per round on stderr: round, return, bytes, time per round, time left."""
+    """One line per round on stderr: round, return, bytes, time per round, time left.
 
-    def __init__(self, total: int, stream=None):
-        self.total, self.stream = total, stream or sys.stderr
+    ``start`` is the round a resumed run continues from: the time per round is of the rounds
+    run since."""
+
+    def __init__(self, total: int, stream=None, start: int = 0):
+        self.total, self.stream, self.start = total, stream or sys.stderr, start
         self.t0 = time.perf_counter()
 
     def show(self, row: dict) -> None:
         k = int(row["round"])
         el = time.perf_counter() - self.t0
-        left = el / k * (self.total - k) if k else 0.0
+        done = max(k - self.start, 1)
+        left = el / done * (self.total - k)
         ret = row["mean_return"]
         ret_s = f"{float(ret):9.2f}" if ret != "" else "      n/a"
         print(f"round {k:>4}/{self.total}  return {ret_s}  uplink {_bytes(float(row['uplink_bytes_per_agent']))}/agent"
-              f"  {el / max(k, 1):6.2f} s/round  left {_clock(left)}", file=self.stream, flush=True)
+              f"  {el / done:6.2f} s/round  left {_clock(left)}", file=self.stream, flush=True)
 
 
 def _bytes(n: float) -> str:

@@ -47,11 +47,12 @@ def lockstep(settings: dict) -> dict:
     """Per round: the fednpg-cg result and the explicit-Hessian step from the same batches."""
     cfg = from_dict(settings)
     limit_threads(1)
-    agents, server = build(cfg)
+    pool, server = build(cfg)
+    agents = pool.agents
     d, rows, t0 = agents[0].d, [], time.perf_counter()
     for k in range(1, cfg.iterations + 1):
         theta = server.state.theta.copy()
-        res = run_round(agents, server)
+        res = run_round(pool, server)
         problems = [a.problem for a in agents if a.id in res.participants]
         gs = [p.gradient() for p in problems]
         y = dense_direction(gs, [p.fisher.dense() for p in problems])

@@ -38,10 +38,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"step_curvature.py: error: {err}", file=sys.stderr)
         return 2
     limit_threads(1)
-    agents, server = build(cfg)
+    pool, server = build(cfg)
+    agents = pool.agents
     ratios = []
     for _ in range(cfg.iterations):
-        res = run_round(agents, server)
+        res = run_round(pool, server)
         held = [a for a in agents if a.id in res.participants]
         met = float(np.mean([res.y @ a.problem.fisher(res.y) for a in held]))
         estimate = float(sum(a.problem.gradient() for a in held) @ res.y) / len(held)

@@ -18,6 +18,13 @@ class AdmmAgent(AgentStrategy):
         self.admm = AdmmState()
         self._heard = -1  # round of the last global broadcast seen
 
+    def state(self) -> dict:
+        return {"admm": self.admm.state(), "heard": self._heard}
+
+    def restore(self, st: dict) -> None:
+        self.admm.restore(st["admm"])
+        self._heard = int(st["heard"])
+
     def observe(self, agent: int, msg: Envelope) -> None:
         if 0 <= self._heard < msg.round - 1:
             first, last = self._heard + 1, msg.round - 1

@@ -28,6 +28,12 @@ class AdmmState:
         self.pending: np.ndarray | None = None
         self.last_cg: CGIteration | None = None
 
+    def state(self) -> dict:
+        return {"lam": self.lam, "y_i": self.y_i, "pending": self.pending}
+
+    def restore(self, st: dict) -> None:
+        self.lam, self.y_i, self.pending = (None if st[k] is None else st[k].copy() for k in ("lam", "y_i", "pending"))
+
     def observe(self, y: np.ndarray, rho: float, used: bool) -> None:
         """A broadcast of y^(k-1): commit y_i if it went into y^(k-1), then lambda_i += rho (y_i - y)."""
         if self.pending is not None and used:

@@ -26,6 +26,13 @@ class AgentStrategy:
         self.cfg, self.policy, self.log = cfg, policy, log
         self.cg_iterations = 0
 
+    def state(self) -> dict:
+        """What this algorithm carries from round to round (``state_io``)."""
+        return {}
+
+    def restore(self, st: dict) -> None:
+        pass
+
     def observe(self, agent: int, msg: Envelope) -> None:
         """Every global broadcast, whether or not this agent is selected (ADMM's dual step)."""
 

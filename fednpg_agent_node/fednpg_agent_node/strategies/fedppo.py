@@ -18,6 +18,12 @@ class PPOAgent(AgentStrategy):
         self.ppo = PPOLearner(policy, policy.spec.d, cfg.ppo_lr, cfg.ppo_clip, cfg.ppo_epochs,
                               cfg.ppo_minibatch, seed + 2)
 
+    def state(self) -> dict:
+        return self.ppo.state()
+
+    def restore(self, st: dict) -> None:
+        self.ppo.restore(st)
+
     def uplink(self, agent: int, rnd: int, prob: LocalProblem, theta: np.ndarray, y: np.ndarray,
                extra: dict) -> Envelope:
         delta = self.ppo.delta(theta, prob.obs, prob.act, prob.adv)

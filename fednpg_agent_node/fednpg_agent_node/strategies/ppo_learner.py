@@ -21,6 +21,18 @@ class PPOLearner:
         self.max_grad_norm = max_grad_norm
         self.rng = np.random.default_rng(seed)
 
+    def state(self) -> dict:
+        """Adam's moments and step count, and the minibatch stream (theta comes with each broadcast)."""
+        adam = {str(k): {n: (v.numpy().copy() if v.ndim else float(v)) for n, v in s.items()}
+                for k, s in self.opt.state_dict()["state"].items()}
+        return {"adam": adam, "rng": self.rng.bit_generator.state}
+
+    def restore(self, st: dict) -> None:
+        adam = {int(k): {n: torch.tensor(v) if isinstance(v, float) else torch.from_numpy(v.copy())
+                         for n, v in s.items()} for k, s in st["adam"].items()}
+        self.opt.load_state_dict({"state": adam, "param_groups": self.opt.state_dict()["param_groups"]})
+        self.rng.bit_generator.state = st["rng"]
+
     def delta(self, theta: np.ndarray, obs: torch.Tensor, act: torch.Tensor, adv: torch.Tensor) -> np.ndarray:
         with torch.no_grad():
             self.param.copy_(torch.from_numpy(theta))

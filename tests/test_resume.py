@@ -1,0 +1,132 @@
+"""Runs that survive a stop: agent state files, resume points, SIGKILL, worker processes.
+
+Resumed or parallel, a run must give the metrics and theta sequence of the plain serial
+run bit for bit; every comparison is against such a run made in the same test.
+"""
+from __future__ import annotations
+
+import csv
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fednpg.cli import main
+from fednpg.config import from_dict
+from fednpg.simulate import build, latest_resume_point, run_round, simulate
+from fednpg_agent_node import state_io
+from fednpg_agent_node.state_io import StateError
+from fednpg_server_node import checkpoint
+from fednpg_server_node.server import FedServer
+
+SMALL = {"env": "Swimmer-v4", "agents": 2, "steps": 300, "hidden": [16, 16], "keep_checkpoints": 0}
+
+
+def rows(run: Path) -> list[dict]:
+    with open(run / "metrics.csv") as f:
+        return [{k: v for k, v in r.items() if k != "wall_time_s"} for r in csv.DictReader(f)]
+
+
+def thetas(run: Path, rounds: int) -> list[np.ndarray]:
+    return [checkpoint.load(checkpoint.path_for(run / "checkpoints", k))[0].theta for k in range(1, rounds + 1)]
+
+
+def same_run(a: Path, b: Path, rounds: int) -> None:
+    assert rows(a) == rows(b) and len(rows(a)) == rounds
+    assert all(np.array_equal(x, y) for x, y in zip(thetas(a, rounds), thetas(b, rounds), strict=True))
+
+
+@pytest.mark.parametrize("algo,step,env", [("admm", "paper", "Swimmer-v4"), ("fedppo", "linesearch", "Swimmer-v4"),
+                                           ("fednpg-cg", "linesearch", "Hopper-v4")])
+def test_an_agent_restored_from_its_file_continues_bit_for_bit(tmp_path, algo, step, env):
+    """Three rounds, save every agent, three more; fresh agents restored from the files (and
+    a server from its state) take the same three, and fresh agents that are not restored do not."""
+    cfg = from_dict({**SMALL, "env": env, "algo": algo, "step": step, "iterations": 6, "obs_norm": True})
+    pool, server = build(cfg)
+    for _ in range(3):
+        run_round(pool, server)
+    files = {a.id: state_io.save(tmp_path / f"agent_{a.id}.npz", a.state()) for a in pool.agents}
+    st = checkpoint.load(checkpoint.save(tmp_path / "server.npz", server.state, {}))[0]
+    st2 = checkpoint.load(tmp_path / "server.npz")[0]
+    ref = [run_round(pool, server) for _ in range(3)]
+    for restore, state in ((True, st), (False, st2)):
+        pool2, _ = build(cfg)
+        if restore:
+            pool2.restore({i: state_io.load(f) for i, f in files.items()})
+        server2 = FedServer(cfg.server, pool2.ids, state)
+        got = [run_round(pool2, server2) for _ in range(3)]
+        same = all(np.array_equal(r.theta, g.theta) and (r.kl == g.kl or np.isnan(r.kl)) for r, g in zip(ref, got))
+        assert same == restore
+
+
+def test_a_state_file_of_another_agent_is_refused(tmp_path):
+    pool, _ = build(from_dict({**SMALL, "iterations": 1}))
+    path = state_io.save(tmp_path / "a.npz", pool.agents[0].state())
+    with pytest.raises(StateError, match="this agent is \\[1"):
+        pool.agents[1].restore(state_io.load(path))
+    (tmp_path / "bad.npz").write_bytes(b"not a state")
+    with pytest.raises(StateError, match="cannot read agent state"):
+        state_io.load(tmp_path / "bad.npz")
+
+
+def test_resume_drops_the_rounds_after_the_point_and_reruns_them(tmp_path):
+    """A run stopped after round 5 whose last resume point is round 3 (as after a kill):
+    rounds 4 and 5 are run again, and the run then goes on to round 7 as if never stopped."""
+    simulate(from_dict({**SMALL, "iterations": 7, "checkpoint_every": 3}), tmp_path / "straight", progress=False)
+    cut = tmp_path / "cut"
+    simulate(from_dict({**SMALL, "iterations": 5, "checkpoint_every": 3}), cut, progress=False)
+    final = latest_resume_point(cut)
+    assert final.name == "round_000005"
+    shutil.rmtree(final)  # the kill came before round 5's point was written
+    with open(cut / "metrics.csv") as f:
+        assert len(f.readlines()) == 1 + 5
+    assert main(["simulate", "--resume", "--out", str(cut), "--iterations", "7", "--workers", "1", "--quiet"]) == 0
+    same_run(tmp_path / "straight", cut, 7)
+    assert "iterations: 7" in (cut / "config.yaml").read_text()
+    assert main(["simulate", "--resume", "--out", str(cut), "--quiet"]) == 0  # finished: nothing left
+    assert len(rows(cut)) == 7
+
+
+def test_sigkill_at_any_moment_then_resume_gives_the_uninterrupted_run(tmp_path):
+    args = ["--agents", "2", "--steps", "300", "--hidden", "16,16", "--iterations", "12", "--set", "keep_checkpoints=0",
+            "--set", "checkpoint_every=4", "--workers", "2", "--quiet"]
+    assert main(["simulate", *args, "--out", str(tmp_path / "straight")]) == 0
+    run = tmp_path / "killed"
+    proc = subprocess.Popen([sys.executable, "-m", "fednpg.cli", "simulate", *args, "--out", str(run)],
+                            start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        if (run / "metrics.csv").exists() and len((run / "metrics.csv").read_text().splitlines()) >= 1 + 6:
+            break
+        time.sleep(0.02)
+    assert proc.poll() is None, "the run ended before it could be killed"
+    os.killpg(proc.pid, signal.SIGKILL)  # the workers too
+    proc.wait()
+    assert latest_resume_point(run).name == "round_000004"
+    assert main(["simulate", "--resume", "--out", str(run), "--workers", "1", "--quiet"]) == 0
+    same_run(tmp_path / "straight", run, 12)
+
+
+@pytest.mark.parametrize("algo,fraction", [("admm", 0.67), ("fednpg-cg", 1.0), ("fedppo", 1.0)])
+def test_worker_processes_give_the_serial_run(tmp_path, algo, fraction):
+    cfg = from_dict({**SMALL, "agents": 3, "iterations": 4, "algo": algo, "fraction": fraction, "cg_iters": 4})
+    simulate(cfg, tmp_path / "serial", progress=False, workers=1)
+    simulate(cfg, tmp_path / "parallel", progress=False, workers=2)
+    same_run(tmp_path / "serial", tmp_path / "parallel", 4)
+
+
+@pytest.mark.parametrize("argv,message", [
+    (["--resume", "--env", "Hopper-v4"], "only --iterations may be given, not --env"),
+    (["--resume"], "is not a run directory"),
+    (["--workers", "0"], "workers must be 'auto' or a positive integer"),
+])
+def test_resume_and_workers_errors_are_one_line(tmp_path, capsys, argv, message):
+    assert main(["simulate", *argv, "--out", str(tmp_path / "r"), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1
