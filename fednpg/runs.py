@@ -2,6 +2,8 @@
 server's (fednpg_server_node.run_log), shared by the simulator and the ROS server node."""
 from __future__ import annotations
 
+import csv
+import io
 from pathlib import Path
 
 import yaml
@@ -33,3 +35,15 @@ def rewrite_settings(out: Path, cfg: RunConfig) -> None:
 def read_config(run: str | Path) -> RunConfig:
     doc = yaml.safe_load((Path(run) / "config.yaml").read_text())
     return from_dict(doc["settings"])
+
+
+def rounds_done(run: str | Path) -> int:
+    """The last round of metrics.csv's complete rows (a run killed mid-write leaves a partial
+    last line, which does not count), 0 without any."""
+    try:
+        text = (Path(run) / "metrics.csv").read_text()
+    except FileNotFoundError:
+        return 0
+    rows = list(csv.reader(io.StringIO(text[:text.rfind("\n") + 1])))
+    complete = [row for row in rows[1:] if len(row) == len(rows[0])]
+    return int(complete[-1][0]) if complete else 0

@@ -22,7 +22,7 @@ from msgs_adapter.checks import ConfigError
 
 from .config import RunConfig
 from .pool import AgentPool
-from .runs import write_config
+from .runs import rounds_done, write_config
 
 KEEP_RESUME_POINTS = 2
 
@@ -77,14 +77,18 @@ def save_resume_point(out: Path, pool: AgentPool, server: FedServer, meta: dict)
 
 
 def latest_resume_point(out: Path) -> Path | None:
-    found = sorted(_points(out).glob("round_*"))
+    """The newest point whose round metrics.csv holds in full (its row is written first, but a
+    crash can still lose an unsynced row: the point before it is then taken)."""
+    done = rounds_done(out)
+    found = [p for p in sorted(_points(out).glob("round_*")) if int(p.name.split("_")[1]) <= done]
     return found[-1] if found else None
 
 
 def _resume(cfg: RunConfig, out: Path, pool: AgentPool, server: FedServer) -> FedServer:
     point = latest_resume_point(out)
     if point is None:
-        raise ConfigError(f"{out} has no resume point (checkpoints/resume/round_*): nothing to resume")
+        raise ConfigError(f"{out} has no resume point (checkpoints/resume/round_*) at or before its last "
+                          f"complete metrics row (round {rounds_done(out)}): nothing to resume")
     state, _ = checkpoint.load(point / "server.npz")
     pool.restore({i: state_io.load(point / f"agent_{i}.npz") for i in pool.ids})
     return FedServer(cfg.server, pool.ids, state)

@@ -19,7 +19,8 @@ from fednpg.config import RunConfig
 from fednpg_agent_node.config import PAPER_TASKS
 
 SCRIPTS = Path(__file__).resolve().parents[1] / "scripts" / "experiments"
-SMOKE = ["--iterations-override", "2", "--set", "steps=64", "--seeds", "0"]  # one seed: startup dominates
+# one seed: startup dominates; a resume point every round, so a broken run resumes
+SMOKE = ["--iterations-override", "2", "--set", "steps=64", "--set", "checkpoint_every=1", "--seeds", "0"]
 # "About two hours" on 2 cores, two runs at a time. The estimate is 2:22 since Hopper's and
 # Humanoid's costs were re-measured on the cpu runs themselves (docs/RESULTS.md, "The cpu
 # budget"): the budget those runs used overshoots two hours, and this bound says by how much
@@ -48,7 +49,7 @@ def test_every_experiment_of_the_issue_has_a_file():
 @pytest.mark.parametrize("budget", xr.BUDGETS)
 def test_expands_into_valid_run_configs(exp, budget):
     runs = xr.expand(exp, budget, {})
-    assert len(runs) == len(exp.points) * len(exp.budgets[budget]["seeds"])
+    assert len(runs) == len(exp.points_for(budget)) * len(exp.budgets[budget]["seeds"])
     assert len({name for name, _, _ in runs}) == len(runs)
     assert all(isinstance(cfg, RunConfig) for _, _, cfg in runs)
 
@@ -64,6 +65,10 @@ def test_paper_budget_is_the_papers_and_cpu_cuts_are_stated(exp):
     cpu = exp.budgets["cpu"]
     assert f"{cpu['iterations']} iterations" in exp.description
     assert "seed" in exp.description
+    horizon = xr.expand(exp, "horizon", {})
+    assert "horizon budget" in exp.description and horizon
+    cut = {cfg.iterations for _, _, cfg in horizon} != {PAPER_TASKS[exp.base["env"].split("-")[0]]["iterations"]}
+    assert not cut or "horizon budget cuts:" in exp.description  # the paper's horizon, or the cut said
 
 
 def test_paper_values_each_match_exactly_one_config():
@@ -106,7 +111,7 @@ def test_smallest_experiment_runs_resumes_and_restarts_a_broken_run(tmp_path, ca
     name = _smallest()
     argv = [name, "--out", str(tmp_path), *SMOKE]
     assert xr.main(argv) == 0
-    root = tmp_path / "cpu-iterations2-steps64"
+    root = tmp_path / "cpu-checkpoint_every1-iterations2-steps64"
     summary = json.loads((root / name / "summary.json").read_text())
     assert summary["runs_complete"] == len(summary["configs"]) > 0
     assert summary["runs_planned"] > summary["runs_complete"]  # the other seeds are still to run
@@ -122,12 +127,17 @@ def test_smallest_experiment_runs_resumes_and_restarts_a_broken_run(tmp_path, ca
     assert "total: 0 runs to run" in capsys.readouterr().out
     assert [m.stat().st_mtime_ns for m in metrics] == stamps
 
-    broken = metrics[0]  # a run killed in round 2, mid-line
-    broken.write_text("\n".join(broken.read_text().split("\n")[:2]) + "\n2,0.5,12")
+    broken = metrics[0]  # a run killed in round 2, mid-line: it resumes from round 1's point
+    whole = broken.read_text()
+    broken.write_text("\n".join(whole.split("\n")[:2]) + "\n2,0.5,12")
     assert xr.main(argv) == 0
     out = capsys.readouterr().out
     assert "total: 1 runs to run" in out and "[  1/1]" in out
     assert xr.rounds_done(broken.parent) == 2
+    log = root / name / "logs" / f"{broken.parent.name}.log"
+    assert "1 run now" in log.read_text()
+    strip = lambda t: [",".join(r.split(",")[:1] + r.split(",")[2:]) for r in t.splitlines()]  # noqa: E731
+    assert strip(broken.read_text()) == strip(whole)  # wall time aside, the run it would have been
 
     config = broken.parent / "config.yaml"  # a directory holding some other run is never deleted
     config.write_text(config.read_text().replace("rho: 0.1", "rho: 0.2"))
@@ -151,12 +161,13 @@ budgets: {paper: {seeds: [0]}, cpu: {seeds: [0]}}
 @pytest.mark.parametrize("argv,text,message", [
     (["nope"], None, "unknown experiment set 'nope'"),
     (["all", "--budget", "gpu"], None, "invalid choice: 'gpu'"),
-    (["all", "--jobs", "0"], None, "--jobs must be at least 1"),
+    (["all", "--jobs", "0"], None, "--jobs and --workers must be at least 1"),
     (["all", "--seeds", "0,x"], None, "seeds look like 0,1,2"),
     (["tiny"], "name: tiny\nbase: [1", "cannot read config"),
     (["tiny"], GOOD.replace("env: Swimmer-v4", "env: Swimmer-v4, colour: red"), "unknown setting(s): colour"),
     (["tiny"], GOOD.replace("cpu: {seeds: [0]}", "cpu: {seeds: []}"), "budget cpu needs seeds"),
-    (["tiny"], GOOD.replace("paper: {seeds: [0]}, ", ""), "budgets must be exactly paper, cpu"),
+    (["tiny"], GOOD.replace("paper: {seeds: [0]}, ", ""), "budgets must be paper, cpu and optionally horizon"),
+    (["tiny"], GOOD.replace("cpu: {seeds: [0]}", "cpu: {seeds: [0], grid: {agents: 2}}"), "grid must map each"),
     (["tiny"], GOOD.replace("{agents: [1]}", "{agents: 1}"), "grid must map each setting to a non-empty list"),
     (["tiny"], GOOD.replace("name: tiny", "name: other"), "name must be the file's stem"),
     (["tiny"], GOOD.replace("env: Swimmer-v4", "env: Ant-v4"), "no measured cost for admm on Ant-v4"),

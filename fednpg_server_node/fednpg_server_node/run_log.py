@@ -43,9 +43,9 @@ class RunRecorder:
             with open(path) as f:
                 reader = csv.DictReader(f)
                 previous, header = list(reader), reader.fieldnames or COLUMNS
-            if upto is not None:
-                kept = [r for r in previous if int(r["round"]) <= upto]
-                previous, dropped = kept, len(kept) < len(previous)
+            kept = [r for r in previous if None not in r.values() and None not in r  # not a torn last line
+                    and (upto is None or int(r["round"]) <= upto)]
+            previous, dropped = kept, len(kept) < len(previous)
         if previous and (header != COLUMNS or dropped):  # older columns, or rows to run again
             tmp = path.with_name(path.name + ".tmp")
             with open(tmp, "w", newline="") as f:

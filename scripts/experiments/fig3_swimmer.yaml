@@ -7,6 +7,9 @@ description: >-
   curve the paper shows (that figure is the theory line in docs/RESULTS.md). The admm and
   fednpg-cg runs are the very runs of table2_swimmer at N = 8 (same settings, run once).
   cpu budget cuts: 150 iterations instead of 1000, seeds 0-2 instead of 0-9.
+  horizon budget: the paper's 1000 iterations, seeds 0-2; FedNPG there is fednpg-cg at 10 CG
+  iterations (TRPO's count, as sb3-contrib and our single-agent benchmark), not run to
+  tolerance.
 base:
   env: Swimmer-v4
   agents: 8
@@ -17,6 +20,10 @@ grid:
 budgets:
   paper: {iterations: 1000, seeds: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9]}
   cpu: {iterations: 150, seeds: [0, 1, 2]}
+  horizon:
+    iterations: 1000
+    seeds: [0, 1, 2]
+    grid: {algo: [admm, fednpg-cg, fedppo]}
 paper:
   source: Figure 3 (a), (c); no table
   claim: >-

@@ -1,6 +1,6 @@
 """Run the paper's experiments (the YAML files next to this script) on a budget, resumably.
 
-    python scripts/experiments/run.py SET [--budget cpu|paper] [--jobs 2] [--out runs/experiments]
+    python scripts/experiments/run.py SET [--budget cpu|horizon|paper] [--jobs 2] [--workers W] [--out runs/experiments]
                                           [--only EXPERIMENT] [--seeds 0,1] [--dry-run]
                                           [--iterations-override N] [--set KEY=VALUE]
 
@@ -9,8 +9,9 @@ name starts with ``table2_``). Each run is one ``fednpg simulate`` subprocess in
 ``OUT/BUDGET/EXPERIMENT/RUN``, RUN naming its grid values and seed. Why it works the way it does:
 
 - Resume: a run whose metrics.csv holds the planned number of rounds is skipped; one that
-  stopped partway is removed and restarted (the simulator never overwrites a run). A run
-  directory whose config.yaml differs from the plan is an error, never silently deleted.
+  stopped partway continues from its last resume point (``fednpg simulate --resume``, bit for
+  bit; every 10 rounds), or, without one, is removed and restarted. A run directory whose
+  config.yaml differs from the plan is an error, never silently deleted.
   Overrides (``--iterations-override``, ``--set``) go to their own budget directory
   (``cpu-iterations2``), so a smoke run can never be mistaken for a real one.
 - A configuration listed by several experiments (Table 2's N = 8 ADMM run is also Figure 3's
@@ -26,17 +27,20 @@ name starts with ``table2_``). Each run is one ``fednpg simulate`` subprocess in
 Experiment file keys: ``name`` (= file stem), ``description`` (what was cut), ``base`` (flat
 ``fednpg.config`` settings), ``grid`` (a mapping of setting: list of values, crossed; or a list
 of such mappings, whose products are concatenated, as scikit-learn's ParameterGrid), optional
-``plot_by`` (a grid key: one extra plot per value), ``budgets`` (``paper`` and ``cpu``, each
-``seeds`` plus settings over ``base``) and optional ``paper`` (``source``, ``claim``, ``values``:
+``plot_by`` (a grid key: one extra plot per value), ``budgets`` (``paper``, ``cpu`` and optionally
+``horizon``, each ``seeds`` plus settings over ``base``, and optionally its own ``grid``, which
+replaces the file's for that budget) and optional ``paper`` (``source``, ``claim``, ``values``:
 ``{<settings>..., mean, std}``).
+
+Budgets: ``paper`` is the paper's (iterations, 10 seeds); ``horizon`` the paper's iterations on
+the subset this machine can run in about a day (seeds 0-2; docs/RESULTS.md); ``cpu`` a two-hour
+smoke-scale set (150 iterations).
 """
 from __future__ import annotations
 
 import argparse
-import csv
 import fcntl
 import heapq
-import io
 import itertools
 import json
 import math
@@ -56,26 +60,32 @@ from fednpg.cli import _key_value
 from fednpg.config import ALL_KEYS, RunConfig, from_dict, load_yaml
 from fednpg.diagnostics import FINAL_SHARE, final, step_diagnostics
 from fednpg.plot import plot_runs, read_metrics
-from fednpg.runs import read_config
+from fednpg.pool import usable_cpus
+from fednpg.runs import read_config, rounds_done
+from fednpg.simulate import latest_resume_point
 from msgs_adapter.checks import ConfigError
 
 EXPERIMENTS_DIR = Path(__file__).resolve().parent
-BUDGETS = ("paper", "cpu")
+BUDGETS = ("paper", "horizon", "cpu")
+REQUIRED_BUDGETS = ("paper", "cpu")  # horizon is optional: an experiment without one has no horizon runs
 EXPERIMENT_KEYS = {"name", "description", "base", "grid", "plot_by", "budgets", "paper"}
 PAPER_KEYS = {"source", "claim", "values"}
 
 # Cost model: seconds per agent per round on one core at the task's reference T (the paper's),
-# measured on this machine (2 cores) with the settings these files use. Swimmer: from short
-# runs on an idle machine. Hopper and Humanoid: from the cpu runs' own wall times (two runs at
-# a time plus, for part of the time, one or two other runs, so up to 1.5x pessimistic).
-# fednpg-cg on Hopper hits its cap of 100 CG iterations in 91-94% of rounds (about 3x an ADMM
-# round); on Humanoid it stops at 10, as ADMM's local CG. FedPPO's 10 local epochs cost
-# about 2x (Swimmer) and 1.6x (Humanoid) an ADMM round. A round costs participants x that.
+# measured on this machine (2 cores, another run on the other core) with today's learner
+# (line search, the numpy critic): Swimmer and Hopper admm and fednpg-cg from the 1M-step
+# benchmark runs (docs/benchmarks.md), FedPPO and Humanoid from 4-20-round runs. fednpg-cg's
+# entry is at 10 CG iterations; each iteration more costs CG_ITERATION_S (one Fisher-vector
+# product per agent and a round trip), counted as if the cap bound in every round
+# (pessimistic: with damping 0.1, CG to 1e-10 took 17 iterations on Swimmer, 35 on Hopper,
+# early on). A round costs participants x that.
 COST_S: dict[str, tuple[int, dict[str, float]]] = {
-    "Swimmer": (2048, {"admm": 0.25, "fednpg-cg": 0.40, "fedppo": 0.50}),
-    "Hopper": (1024, {"admm": 0.35, "fednpg-cg": 1.0}),
-    "Humanoid": (512, {"admm": 1.3, "fednpg-cg": 1.3, "fedppo": 2.1}),
+    "Swimmer": (2048, {"admm": 0.33, "fednpg-cg": 0.30, "fedppo": 0.45}),
+    "Hopper": (1024, {"admm": 0.28, "fednpg-cg": 0.25}),
+    "Humanoid": (512, {"admm": 1.8, "fednpg-cg": 1.85, "fedppo": 2.3}),
 }
+CG_ITERATION_S = {"Swimmer": 0.002, "Hopper": 0.007, "Humanoid": 0.05}
+CG_BASE_ITERATIONS = 10
 STARTUP_S = 3.0  # importing torch, gymnasium and MuJoCo and building the agents, per run
 
 
@@ -92,6 +102,11 @@ class Experiment:
     @property
     def group(self) -> str:
         return self.name.split("_")[0]
+
+    def points_for(self, budget: str) -> list[dict[str, Any]]:
+        """The budget's own ``grid`` if it has one (the horizon budget runs a subset), else the file's."""
+        grid = self.budgets.get(budget, {}).get("grid")
+        return expand_grid(grid, f"{self.name}.yaml: budget {budget}") if grid is not None else self.points
 
 
 @dataclass
@@ -149,12 +164,15 @@ def load_experiment(path: Path) -> Experiment:
     if doc.get("name") != path.stem:
         raise ConfigError(f"{where}: name must be the file's stem {path.stem!r}, got {doc.get('name')!r}")
     budgets = _mapping(doc.get("budgets"), f"{where}: budgets")
-    if sorted(budgets) != sorted(BUDGETS):
-        raise ConfigError(f"{where}: budgets must be exactly {', '.join(BUDGETS)}, got {', '.join(map(str, budgets))}")
+    if not set(REQUIRED_BUDGETS) <= set(budgets) <= set(BUDGETS):
+        raise ConfigError(f"{where}: budgets must be {', '.join(REQUIRED_BUDGETS)} and optionally horizon, "
+                          f"got {', '.join(map(str, budgets))}")
     for b, spec in budgets.items():
         seeds = _mapping(spec, f"{where}: budget {b}").get("seeds")
         if not isinstance(seeds, list) or not seeds or not all(type(s) is int and s >= 0 for s in seeds):
             raise ConfigError(f"{where}: budget {b} needs seeds: a list of non-negative integers")
+        if "grid" in spec:
+            expand_grid(spec["grid"], f"{where}: budget {b}")
     points = expand_grid(doc.get("grid"), where)
     plot_by = doc.get("plot_by")
     if plot_by is not None and not any(plot_by in p for p in points):
@@ -199,10 +217,13 @@ def budget_dir(budget: str, overrides: dict[str, Any]) -> str:
 
 def expand(exp: Experiment, budget: str, overrides: dict[str, Any]) -> list[tuple[str, dict[str, Any], RunConfig]]:
     """(run name, grid point, validated RunConfig) for every grid point x seed of one budget."""
+    if budget not in exp.budgets:
+        return []
     spec = dict(exp.budgets[budget])
     seeds = spec.pop("seeds")
+    spec.pop("grid", None)
     out = []
-    for point in exp.points:
+    for point in exp.points_for(budget):
         clash = sorted(set(point) & set(spec))
         if clash:
             raise ConfigError(f"{exp.name}.yaml: budget {budget} sets {clash[0]}, which the grid varies")
@@ -246,6 +267,8 @@ def estimate_s(cfg: RunConfig) -> float:
         per_agent = per_algo[cfg.algo]
     except KeyError:
         raise ConfigError(f"no measured cost for {cfg.algo} on {cfg.env}: add it to COST_S in run.py") from None
+    if cfg.algo == "fednpg-cg":
+        per_agent += CG_ITERATION_S[family] * max(cfg.server.cg_iters - CG_BASE_ITERATIONS, 0)
     return STARTUP_S + cfg.iterations * cfg.server.selected_count(cfg.agents) * per_agent * cfg.agent.steps / t_ref
 
 
@@ -272,16 +295,6 @@ def clock(s: float) -> str:
 
 
 # ---- state of a run directory ---------------------------------------------------------------------
-def rounds_done(path: Path) -> int:
-    """Complete rows of metrics.csv (a run killed mid-write leaves a partial last line)."""
-    try:
-        text = (path / "metrics.csv").read_text()
-    except FileNotFoundError:
-        return 0
-    rows = list(csv.reader(io.StringIO(text[:text.rfind("\n") + 1])))
-    return sum(1 for row in rows[1:] if len(row) == len(rows[0]))
-
-
 def is_complete(run: Run) -> bool:
     """True if the run directory holds this very run in full; raises if it holds a different one."""
     if not (run.path / "config.yaml").is_file():
@@ -295,8 +308,14 @@ def is_complete(run: Run) -> bool:
     return rounds_done(run.path) >= run.cfg.iterations
 
 
-def command(run: Run, cfile: Path) -> list[str]:
-    return [sys.executable, "-m", "fednpg.cli", "simulate", "--config", str(cfile), "--out", str(run.path)]
+def resumable(run: Run) -> bool:
+    """A run that stopped partway with a resume point to continue from."""
+    return (run.path / "config.yaml").is_file() and latest_resume_point(run.path) is not None
+
+
+def command(run: Run, cfile: Path, workers: int = 1) -> list[str]:
+    head = [sys.executable, "-m", "fednpg.cli", "simulate", "--out", str(run.path), "--workers", str(workers)]
+    return [*head, "--resume"] if resumable(run) else [*head, "--config", str(cfile)]
 
 
 def config_file(run: Run) -> Path:
@@ -343,9 +362,11 @@ class Progress:
                 f"left ~{clock(left)}")
 
 
-def execute(todo: list[Run], jobs: int, root: Path, on_finished: Callable[[Run], None]) -> list[Run]:
+def execute(todo: list[Run], jobs: int, root: Path, on_finished: Callable[[Run], None],
+            workers: int | None = None) -> list[Run]:
     """Run ``todo`` ``jobs`` at a time, longest first; ``on_finished(run)`` after each; the failed ones returned."""
     env = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    workers = workers or max(1, usable_cpus() // jobs)  # each run's agents over its share of the cores
     queue = sorted(todo, key=lambda r: estimate_s(r.cfg), reverse=True)
     running: dict[subprocess.Popen, tuple[Run, float]] = {}
     progress = Progress(len(todo), jobs)
@@ -354,14 +375,14 @@ def execute(todo: list[Run], jobs: int, root: Path, on_finished: Callable[[Run],
         while queue or running:
             while queue and len(running) < jobs:
                 run = queue.pop(0)
-                if run.path.exists():
-                    shutil.rmtree(run.path)  # stopped partway: the simulator starts from round 1
+                if run.path.exists() and not resumable(run):
+                    shutil.rmtree(run.path)  # stopped before its first resume point: start again
                 cfile, log = config_file(run), log_file(run)
                 cfile.parent.mkdir(parents=True, exist_ok=True)
                 log.parent.mkdir(parents=True, exist_ok=True)
                 cfile.write_text(yaml.safe_dump(run.cfg.to_dict(), sort_keys=False))
-                with open(log, "w") as f:
-                    proc = subprocess.Popen(command(run, cfile), stdout=f, stderr=subprocess.STDOUT,
+                with open(log, "a") as f:
+                    proc = subprocess.Popen(command(run, cfile, workers), stdout=f, stderr=subprocess.STDOUT,
                                             stdin=subprocess.DEVNULL, env=env)
                 running[proc] = (run, time.monotonic())
             time.sleep(0.5)
@@ -417,7 +438,7 @@ def summarize(exp: Experiment, runs: list[Run], budget: str, exp_dir: Path) -> d
     """
     complete = [r for r in runs if is_complete(r)]
     configs = []
-    for point in exp.points:
+    for point in {point_name(r.point): r.point for r in runs}.values():
         members = [r for r in complete if r.point == point]
         planned = [r for r in runs if r.point == point]
         metrics = [read_metrics(r.path) for r in members]
@@ -520,6 +541,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--seeds", type=_seed_list, metavar="0,1", help="run only these seeds of each budget (the summary "
                    "covers every complete run)")
     p.add_argument("--dry-run", action="store_true", help="print the plan, its commands and cost; run nothing")
+    p.add_argument("--workers", type=int, metavar="W", help="agent processes per run (default: cores / jobs, at "
+                   "least 1); the results do not depend on it")
     add_override_options(p)
     p.add_argument("--experiments", type=Path, default=EXPERIMENTS_DIR, metavar="DIR",
                    help="directory of experiment files (default: the one run.py is in)")
@@ -556,8 +579,8 @@ def print_plan(chosen: list[Experiment], runs: dict[str, list[Run]], todo: list[
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     try:
-        if args.jobs < 1:
-            raise ConfigError(f"--jobs must be at least 1, got {args.jobs}")
+        if args.jobs < 1 or (args.workers is not None and args.workers < 1):
+            raise ConfigError(f"--jobs and --workers must be at least 1, got {args.jobs}, {args.workers}")
         overrides = overrides_of(args)
         experiments = load_experiments(args.experiments)
         chosen = select(experiments, args.set, args.only)
@@ -573,7 +596,7 @@ def main(argv: list[str] | None = None) -> int:
                 fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except BlockingIOError:
                 raise ConfigError(f"another run.py is working in {root}") from None
-            return _run(chosen, runs, todo, args.jobs, root)
+            return _run(chosen, runs, todo, args.jobs, root, args.workers)
     except ConfigError as err:
         print(f"run.py: error: {err}", file=sys.stderr)
         return 2
@@ -582,7 +605,8 @@ def main(argv: list[str] | None = None) -> int:
         return 130
 
 
-def _run(chosen: list[Experiment], runs: dict[str, list[Run]], todo: list[Run], jobs: int, root: Path) -> int:
+def _run(chosen: list[Experiment], runs: dict[str, list[Run]], todo: list[Run], jobs: int, root: Path,
+         workers: int | None = None) -> int:
     """Link shared runs, run ``todo``, summarize each experiment as its last run ends."""
     link_entries([r for e in chosen for r in runs[e.name]])
     pending = {e.name: {r.path for r in runs[e.name]} & {r.path for r in todo} for e in chosen}
@@ -602,7 +626,7 @@ def _run(chosen: list[Experiment], runs: dict[str, list[Run]], todo: list[Run], 
     for exp in chosen:
         if not pending[exp.name]:
             report(exp)  # nothing left to run: the summary is refreshed
-    failed = execute(todo, jobs, root, finished)
+    failed = execute(todo, jobs, root, finished, workers)
     if failed:
         print(f"run.py: {len(failed)} run(s) failed: " + ", ".join(str(r.path) for r in failed), file=sys.stderr)
         return 1

@@ -7,6 +7,9 @@ description: >-
   Everything else is the paper's: 128x128 MLP, T = 1024, rho = 0.1, delta = 0.01. cpu budget
   cuts: 150 iterations instead of 2000 (Hopper is far from converged there), seeds 0-2
   instead of 0-9.
+  horizon budget cuts: N = 1 and 8 only (N = 2 and 4 did not fit), the paper's 2000
+  iterations, seeds 0-2, and fednpg-cg at 10 CG iterations (TRPO's count) instead of to
+  tolerance.
 base:
   env: Hopper-v4
   keep_checkpoints: 1
@@ -17,6 +20,11 @@ plot_by: algo
 budgets:
   paper: {iterations: 2000, seeds: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9]}
   cpu: {iterations: 150, seeds: [0, 1, 2]}
+  horizon:
+    iterations: 2000
+    seeds: [0, 1, 2]
+    grid:
+      - {agents: [1, 8], algo: [admm, fednpg-cg]}
 paper:
   source: Table 2, final rewards (mean +- std over seeds 0-9, 2000 iterations)
   values:

@@ -7,6 +7,9 @@ description: >-
   because the explicit-Hessian fednpg ships a 190 MB H_i per agent per round and costs about
   16x an ADMM round. Everything else is the paper's: 64x64 MLP, T = 2048, rho = 0.1,
   delta = 0.01. cpu budget cuts: 150 iterations instead of 1000, seeds 0-2 instead of 0-9.
+  horizon budget: N = 1, 2, 4, 8, the paper's 1000 iterations, seeds 0-2, fednpg-cg at 10 CG
+  iterations (TRPO's count) instead of to tolerance, and ADMM under Algorithm 1's own step
+  (step paper, no line search) at N = 1 and 8 beside the default line search.
 base:
   env: Swimmer-v4
   keep_checkpoints: 1
@@ -17,6 +20,12 @@ plot_by: algo
 budgets:
   paper: {iterations: 1000, seeds: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9]}
   cpu: {iterations: 150, seeds: [0, 1, 2]}
+  horizon:
+    iterations: 1000
+    seeds: [0, 1, 2]
+    grid:
+      - {agents: [1, 2, 4, 8], algo: [admm, fednpg-cg]}
+      - {agents: [1, 8], algo: [admm], step: [paper]}
 paper:
   source: Table 2, final rewards (mean +- std over seeds 0-9, 1000 iterations)
   values:
