@@ -8,6 +8,8 @@ left in /dev/shm.
 from __future__ import annotations
 
 import csv
+import ctypes
+import functools
 import os
 import random
 import signal
@@ -81,7 +83,8 @@ class Federation:
             cmd += ["--ros-args", "--params-file", str(params)]
         log = open(self.out / "logs" / f"{name}.log", "w")
         self.procs[name] = subprocess.Popen(cmd, env=self.env, stdout=log, stderr=subprocess.STDOUT,
-                                            stdin=subprocess.DEVNULL, start_new_session=True)
+                                            stdin=subprocess.DEVNULL, start_new_session=True,
+                                            preexec_fn=functools.partial(_die_with_parent, os.getpid()))
         log.close()
 
     def alive(self) -> list[str]:
@@ -115,6 +118,20 @@ class Federation:
                 except OSError:
                     pass
         return removed
+
+
+PR_SET_PDEATHSIG = 1
+
+
+def _die_with_parent(launcher: int) -> None:
+    """In the child, before exec: SIGTERM when the launcher dies, even by SIGKILL (Linux's
+    parent-death signal), so no node outlives it; the nodes shut down cleanly on SIGTERM."""
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+    except (OSError, AttributeError):
+        return  # not Linux: the launcher's own teardown still stops them
+    if os.getppid() != launcher:  # it died before the signal was armed
+        os._exit(1)
 
 
 def _shm_files() -> set[str]:
@@ -215,10 +232,11 @@ def _monitor(fed: Federation, metrics: Path, bar: Progress | None) -> int:
                     bar.show(row)
             shown = len(rows)
         for name in fed.procs:
-            if name.startswith("agent_") and name not in reported_dead and fed.procs[name].poll() not in (None, 0):
+            if name != "server" and name not in reported_dead and fed.procs[name].poll() not in (None, 0):
                 reported_dead.add(name)
+                what = "the recording stops there" if name == "recorder" else "the server goes on without it"
                 print(f"fednpg run: {name} exited with {fed.procs[name].returncode} "
-                      f"(see {fed.out}/logs/{name}.log); the server goes on without it", file=sys.stderr)
+                      f"(see {fed.out}/logs/{name}.log); {what}", file=sys.stderr)
         if server_code is not None:
             if server_code:
                 print(f"fednpg run: server exited with {server_code}; its log:\n"

@@ -45,8 +45,9 @@ def metrics_rows(run: Path) -> list[dict]:
 
 def our_processes(run: Path) -> list[str]:
     """Command lines of live processes started for this run directory."""
-    out = subprocess.run(["ps", "-eo", "pid,args"], capture_output=True, text=True).stdout
-    return [line for line in out.splitlines() if str(run) in line and "ps -eo" not in line]
+    # -ww: full command lines; ps otherwise cuts them at $COLUMNS, which pytest sets
+    out = subprocess.run(["ps", "-ww", "-eo", "pid,args"], capture_output=True, text=True).stdout
+    return [line for line in out.splitlines() if str(run) in line and "ps -ww" not in line]
 
 
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")

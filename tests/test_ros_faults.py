@@ -84,6 +84,7 @@ def test_rogue_messages_are_rejected_counted_and_left_out(tmp_path):
     try:
         reg.publish(String(data=json.dumps({"agent": 1, "d": d, "update_topic": ROGUE_TOPIC})))
         reg.publish(String(data="{not json"))  # a malformed registration is rejected too
+        reg.publish(String(data=json.dumps({"agent": 0, "d": d, "update_topic": "bad_topic!!"})))  # crashed the server
         fed.start("server", "fednpg_server_node.node", write_params(out / "params" / "server.yaml", server_p))
         fed.start("agent_0", "fednpg_agent_node.node", write_params(out / "params" / "agent_0.yaml", agents_p[0]))
 
@@ -99,11 +100,12 @@ def test_rogue_messages_are_rejected_counted_and_left_out(tmp_path):
     assert fed.procs["server"].returncode == 0
     state = checkpoint.load(checkpoint.path_for(out / "checkpoints", 1))[0]
     assert np.array_equal(state.y, np.mean([seen["y0"], seen["mine"]], axis=0))
-    assert dict(state.rejected) == {"malformed": 5, "stale": 1, "unknown agent": 1, "duplicate": 1}
-    assert metrics_rows(out)[0]["rejected"] == "8" and metrics_rows(out)[0]["participants"] == "2"
+    assert dict(state.rejected) == {"malformed": 6, "stale": 1, "unknown agent": 1, "duplicate": 1}
+    assert metrics_rows(out)[0]["rejected"] == "9" and metrics_rows(out)[0]["participants"] == "2"
     log = (out / "logs" / "server.log").read_text()
     rejected_lines = [line for line in log.splitlines() if "rejected:" in line]
-    assert len(rejected_lines) == 8, rejected_lines
+    # a flood is one line per category per 5 s, and the round's end says how many went unlogged
+    firsts = [line for line in rejected_lines if " more " not in line]
+    assert len(firsts) == 4 and any("more 'malformed'" in line for line in rejected_lines), rejected_lines
     assert all(len(line) < 400 for line in rejected_lines) and "Traceback" not in log
-    assert any("non-finite" in line for line in rejected_lines)
-    assert statuses and statuses[-1]["rejected"].get("malformed") == 5
+    assert statuses and statuses[-1]["rejected"].get("malformed") == 6

@@ -51,11 +51,13 @@ def test_ros_run_is_bit_identical_to_simulator(tmp_path, overrides):
     assert "/robot_1/fednpg/agent_1/update" in (tmp_path / "ros" / "logs" / "agent_1.log").read_text()
 
 
-def test_killed_agent_round_completes_by_deadline(tmp_path):
-    cfg = from_dict({**SWIMMER_3, "iterations": 4, "steps": 300})
+def test_killed_agent_costs_a_deadline_per_round_and_never_a_stall(tmp_path):
+    """Rounds go on without a SIGKILLed agent, also after DDS has dropped it from discovery
+    (Fast DDS's participant lease is 20 s; the server used to wait for ever from then on)."""
+    cfg = from_dict({**SWIMMER_3, "iterations": 10, "steps": 300})
     out = tmp_path / "run"
     prepare(cfg, out)
-    opts = LaunchOptions(round_timeout_s=6.0)
+    opts = LaunchOptions(round_timeout_s=4.0)
     server_p, agents_p = node_params(cfg, out, opts)
     fed = Federation(out, ros_env(fresh_domain()))
     (out / "params").mkdir()
@@ -71,10 +73,29 @@ def test_killed_agent_round_completes_by_deadline(tmp_path):
         fed.stop()
         fed.clean_shm()
     rows = metrics_rows(out)
-    assert [r["participants"] for r in rows] == ["3", "2", "2", "2"] or \
-        [r["participants"] for r in rows] == ["3", "3", "2", "2"]  # the kill may land after round 2's reply
-    assert "no answer from agent(s) [1]" in (out / "logs" / "server.log").read_text()
+    assert [r["round"] for r in rows] == [str(k) for k in range(1, 11)]
+    parts = [r["participants"] for r in rows]
+    assert parts in (["3"] + ["2"] * 9, ["3", "3"] + ["2"] * 8)  # the kill may land after round 2's reply
+    assert float(rows[-1]["wall_time_s"]) > 25  # so DDS had dropped the dead agent by the last rounds
+    log = (out / "logs" / "server.log").read_text()
+    assert "no answer from agent(s) [1]" in log and "waiting to close round" in log
     assert not our_processes(out)
+
+
+def test_sigkill_of_the_launcher_leaves_no_node_behind(tmp_path):
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "fednpg.cli", "run", "--agents", "2", "--iterations", "100000", "--steps", "300",
+           "--hidden", "16,16", "--out", str(out), "--domain-id", str(fresh_domain())]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        wait_for(lambda: len(metrics_rows(out)) >= 1, 120, "round 1")
+        assert our_processes(out)
+        proc.kill()  # SIGKILL: no handler, no teardown
+        proc.wait()
+        wait_for(lambda: not our_processes(out), 30, "the nodes to die with their launcher")
+    finally:
+        for line in our_processes(out):
+            os.kill(int(line.split()[0]), signal.SIGKILL)
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])

@@ -22,7 +22,7 @@ from msgs_adapter import qos  # noqa: E402
 from msgs_adapter.checks import ConfigError  # noqa: E402
 from msgs_adapter.codec import from_msg, to_msg  # noqa: E402
 from msgs_adapter.envelope import EnvelopeError  # noqa: E402
-from msgs_adapter.node_main import run_node  # noqa: E402
+from msgs_adapter.node_main import guarded, run_node  # noqa: E402
 
 from .agent import FedAgent, limit_threads  # noqa: E402
 from .config import AgentConfig, task_defaults  # noqa: E402
@@ -68,6 +68,7 @@ class AgentNode(Node):
     def close(self) -> None:
         self.pub.wait_for_all_acked(rclpy.duration.Duration(seconds=10))
 
+    @guarded
     def _on_global(self, msg: Float64MultiArray) -> None:
         try:
             env = from_msg(msg)

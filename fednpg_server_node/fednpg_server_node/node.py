@@ -20,14 +20,16 @@ apply_large_message_profile()  # before rclpy loads the RMW: large-message Fast 
 import rclpy  # noqa: E402
 from rclpy.exceptions import ParameterUninitializedException  # noqa: E402
 from rclpy.node import Node  # noqa: E402
+from rclpy.exceptions import InvalidTopicNameException  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
+from rclpy.validate_full_topic_name import validate_full_topic_name  # noqa: E402
 from std_msgs.msg import Float64MultiArray, String  # noqa: E402
 
 from msgs_adapter import qos  # noqa: E402
 from msgs_adapter.checks import ConfigError  # noqa: E402
 from msgs_adapter.codec import from_msg, to_msg  # noqa: E402
 from msgs_adapter.envelope import EnvelopeError  # noqa: E402
-from msgs_adapter.node_main import run_node  # noqa: E402
+from msgs_adapter.node_main import guarded, run_node  # noqa: E402
 
 from . import checkpoint  # noqa: E402
 from .config import ServerConfig  # noqa: E402
@@ -35,6 +37,7 @@ from .run_log import Progress, RunRecorder  # noqa: E402
 from .server import FedServer, RoundResult  # noqa: E402
 
 SERVER_FIELDS = [f.name for f in dataclasses.fields(ServerConfig)]  # each one a parameter
+WAIT_LOG_S = 10.0  # while the server waits, one line per this many seconds says for what
 
 
 class ServerNode(Node):
@@ -68,6 +71,8 @@ class ServerNode(Node):
         self.agent_nodes: dict[int, str] = {}  # fully qualified node name, when the agent gave it
         self.deadline = 0.0
         self.t_start = time.monotonic()
+        self.opened = False      # a round was opened by this process: later ones wait for nobody
+        self.last_wait_log = self.t_start
         self.done = False
         self.create_timer(0.02, self._tick)
 
@@ -89,12 +94,15 @@ class ServerNode(Node):
         return values
 
     # ---- registration ----------------------------------------------------------------
+    @guarded
     def _on_register(self, msg: String) -> None:
         try:
             info = json.loads(msg.data)
             agent, topic, d = int(info["agent"]), str(info["update_topic"]), int(info["d"])
-        except (ValueError, KeyError, TypeError) as err:
-            self.server.reject("malformed", f"malformed: registration {msg.data[:80]!r}: {err}")
+            validate_full_topic_name(topic)
+        except (ValueError, KeyError, TypeError, AttributeError, InvalidTopicNameException) as err:
+            reason = str(err).splitlines()[0] if str(err) else type(err).__name__
+            self.server.reject("malformed", f"malformed: registration {msg.data[:80]!r}: {reason}")
             return
         if agent in self.registered:
             return
@@ -107,6 +115,7 @@ class ServerNode(Node):
         self.create_subscription(Float64MultiArray, topic, self._on_update, qos.large_vectors())
         self.get_logger().info(f"agent {agent} registered ({topic}); {len(self.registered)}/{len(self.server.agent_ids)}")
 
+    @guarded
     def _on_update(self, msg: Float64MultiArray) -> None:
         try:
             env = from_msg(msg)
@@ -120,32 +129,58 @@ class ServerNode(Node):
             self._tick()  # close the phase now, not at the next timer tick
 
     # ---- the round loop --------------------------------------------------------------
-    def _ready(self) -> bool:
-        everyone = len(self.registered) == len(self.server.agent_ids)
-        late = time.monotonic() - self.t_start > self.start_timeout and len(self.registered) >= self.cfg.min_agents
-        return (everyone or late) and self._agents_listening()
+    def _ready(self) -> tuple[bool, str]:
+        """(open the round now?, why not). The first round this process opens waits until every
+        agent is registered and listening, and so are ``extra_subscribers`` others (the
+        recorder of ``fednpg run --record`` must hear round 1 too); after start_timeout_s a
+        quorum of listening agents is enough. Later rounds open at once on whoever is alive:
+        a dead agent, a dead recorder or a partition costs at most a deadline, never a stall."""
+        if self.opened:
+            return True, ""
+        ids, listening = self.server.agent_ids, self._listening()
+        subs = self.pub.get_subscription_count()
+        everyone = (len(self.registered) == len(ids) and listening == len(self.registered)
+                    and subs >= len(self.registered) + self.extra_subscribers)
+        late = time.monotonic() - self.t_start > self.start_timeout and listening >= self.cfg.min_agents
+        missing = [a for a in ids if a not in self.registered]
+        why = (f"{len(self.registered)}/{len(ids)} agents registered" + (f" (missing {missing})" if missing else "")
+               + f", {listening} listening, {subs}/{len(self.registered) + self.extra_subscribers} subscribers on "
+               f"{self.pub.topic_name}; after start_timeout_s={self.start_timeout:g} a quorum of "
+               f"{self.cfg.min_agents} listening agents is enough")
+        return everyone or late, why
 
-    def _agents_listening(self) -> bool:
-        """Every registered agent's node subscribes to the global topic (a recorder or a
-        monitor subscribing too must not make a missing agent look present), and so do
-        ``extra_subscribers`` others (the recorder of ``fednpg run --record``)."""
-        if self.pub.get_subscription_count() < len(self.registered) + self.extra_subscribers:
-            return False  # e.g. the recorder: it must hear round 1 too
+    def _listening(self) -> int:
+        """Registered agents whose node subscribes to the global topic (by node name, so a
+        recorder or a monitor subscribing too cannot make a missing agent look present)."""
         subs = Counter(f"{i.node_namespace.rstrip('/')}/{i.node_name}"
                        for i in self.get_subscriptions_info_by_topic(self.pub.topic_name))
-        wanted = Counter(n for n in self.agent_nodes.values() if n)
-        return all(subs[n] >= k for n, k in wanted.items())
+        wanted = Counter(self.agent_nodes.get(a, "") for a in self.registered)
+        return sum(min(subs[n], k) for n, k in wanted.items() if n) + wanted.get("", 0)
 
+    def _say_waiting(self, why: str) -> None:
+        now = time.monotonic()
+        if now - self.last_wait_log >= WAIT_LOG_S:
+            self.last_wait_log = now
+            self.get_logger().info(f"waiting to {why}")
+
+    @guarded
     def _tick(self) -> None:
         if self.done:
             return
         if not self.server.round_open:
             if self.server.state.round >= self.iterations:
                 return self._finish()
-            if self._ready():
+            ready, why = self._ready()
+            if ready:
+                self.opened = True
                 self._broadcast(self.server.open_round())
+            else:
+                self._say_waiting(f"open round {self.server.state.round + 1}: {why}")
             return
         if not (self.server.phase_complete() or time.monotonic() > self.deadline):
+            self._say_waiting(f"close round {self.server.current_round} ({self.server.expect_kind}): no answer yet "
+                              f"from agent(s) {self.server.missing()}, deadline in "
+                              f"{self.deadline - time.monotonic():.0f} s")
             return
         out = self.server.close_phase()
         if out is None:

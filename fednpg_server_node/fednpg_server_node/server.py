@@ -10,6 +10,7 @@ step rule (``step_rule.py``) decide what each phase's replies become.
 from __future__ import annotations
 
 import math
+import time
 from collections import Counter
 from dataclasses import dataclass, field
 from typing import Callable
@@ -25,6 +26,7 @@ from .config import ServerConfig
 from .step_rule import STEP_RULES
 from .strategies import SERVER_STRATEGIES, Ask, Direction, Outcome
 
+REJECT_LOG_INTERVAL_S = 5.0
 # Label values the server reads from a round's first-phase messages, and how they must parse.
 NUMERIC_EXTRAS: dict[str, type] = {"eps": int, "steps": int, "ret": float, "kl": float, "ev": float, "sat": float}
 
@@ -100,6 +102,7 @@ class FedServer:
         self.rng = np.random.default_rng()
         self.rng.bit_generator.state = state.rng_state
         self.d = int(state.theta.size)
+        self._reject_log: dict[str, tuple[float, int]] = {}  # category -> (last line's time, rejections since)
         self._reset_round()
 
     @classmethod
@@ -170,10 +173,29 @@ class FedServer:
         return None
 
     def reject(self, category: str, reason: str) -> str:
-        """Count and log a rejection (also used by drivers for messages that fail decoding)."""
+        """Count and log a rejection (also used by drivers for messages that fail decoding).
+
+        Every rejection is counted; a flood is logged as one line per category per
+        REJECT_LOG_INTERVAL_S, saying how many it stands for, never a line per message.
+        """
         self.state.rejected[category] += 1
-        self.log(f"rejected: {reason}")
+        now = time.monotonic()
+        last, quiet = self._reject_log.get(category, (-math.inf, 0))
+        if now - last >= REJECT_LOG_INTERVAL_S:
+            more = f" (and {quiet} more '{category}' rejection(s) since the last such line)" if quiet else ""
+            self.log(f"rejected: {reason}{more}")
+            self._reject_log[category] = (now, 0)
+        else:
+            self._reject_log[category] = (last, quiet + 1)
         return reason
+
+    def flush_rejections(self) -> None:
+        """Log the rejections a flood left unlogged (at every round's end, so none goes unsaid)."""
+        for category, (last, quiet) in self._reject_log.items():
+            if quiet:
+                self.log(f"rejected: {quiet} more '{category}' message(s) in the last "
+                         f"{time.monotonic() - last:.0f} s (counted; one line per {REJECT_LOG_INTERVAL_S:g} s)")
+                self._reject_log[category] = (last, 0)
 
     def _check(self, msg: Envelope) -> str | None:
         who = f"agent {msg.agent} round {msg.round} kind={msg.kind}"
@@ -251,6 +273,7 @@ class FedServer:
         return self._finish(out)
 
     def _finish(self, step: Step) -> RoundResult:
+        self.flush_rejections()
         if step.skipped:
             self.log(f"round {self.current_round}: no step: {step.skipped}")
         msgs = [self.first[a] for a in sorted(self.first)]  # arrival order must not matter

@@ -6,6 +6,7 @@ Exit codes: 0 done, 2 bad configuration (one line on stderr), 130 Ctrl-C / shutd
 """
 from __future__ import annotations
 
+import functools
 import sys
 from typing import Callable
 
@@ -37,3 +38,17 @@ def run_node(make_node: Callable[[], Node], prog: str, argv: list[str] | None = 
             node.destroy_node()
         rclpy.try_shutdown()
     return code
+
+
+def guarded(callback: Callable) -> Callable:
+    """A subscription or timer callback that cannot take its node down: whatever a message
+    makes it raise is logged in one line (as a bug: the checks should have caught it) and the
+    node goes on. Programming errors still show, with their type and message."""
+    @functools.wraps(callback)
+    def run(self, *args):
+        try:
+            return callback(self, *args)
+        except Exception as err:  # noqa: BLE001 - the node must outlive any one message
+            self.get_logger().error(f"{callback.__name__} failed, message dropped: {type(err).__name__}: {err}")
+            return None
+    return run
