@@ -15,6 +15,9 @@ Design choices a user may want to know:
 - A split log is read as one (``traffic.mcap``, ``traffic_001.mcap``, ...); a file cut short
   by a killed recorder is audited up to its last complete chunk and flagged "truncated".
 - String topics (register, status, metrics) are reported as control traffic, apart.
+- With the fleet's public keys (``keys/`` next to the log, or ``--keys``) every vector message's
+  signature is verified too (this decodes the payloads): the report counts the verified,
+  unsigned and forged ones and names each forgery's claimed and real sender.
 """
 from __future__ import annotations
 
@@ -26,6 +29,9 @@ from pathlib import Path
 
 from msgs_adapter.envelope import AGENT_KINDS, EnvelopeError, parse_label
 from msgs_adapter.mcap_io import VECTOR_TYPE, LogError, cdr_layout, read_log, series
+from msgs_adapter.signing import Verifier
+
+from .runs import load_verifier
 
 BROADCAST_KINDS = ("global", "cgvec", "probe", "trial")
 
@@ -66,6 +72,8 @@ class LogAudit:
     control: dict[str, Bytes] = field(default_factory=lambda: defaultdict(Bytes))
     unparsed: Bytes = field(default_factory=Bytes)
     truncated: list[str] = field(default_factory=list)
+    signatures: Counter = field(default_factory=Counter)   # verified | unsigned | forged (empty: not checked)
+    forgeries: list[str] = field(default_factory=list)
 
     def theory(self, r: RoundAudit) -> int:
         """Theoretical uplink payload of one agent in round ``r``, in bytes."""
@@ -93,7 +101,7 @@ class LogAudit:
         return tot
 
 
-def audit(path: str | Path) -> LogAudit:
+def audit(path: str | Path, verifier: Verifier | None = None) -> LogAudit:
     """Count the traffic of one (possibly split) log; LogError if it has no fednpg traffic."""
     parts = series(path)
     log = LogAudit(str(path), [str(p) for p in parts])
@@ -125,12 +133,26 @@ def audit(path: str | Path) -> LogAudit:
             log.unparsed.add(layout.count, len(rec.data))
             continue
         algos[meta["algo"]] += 1
+        if verifier is not None:
+            _verify(log, verifier, rec.data, rec.topic)
         if kind == "global":
             log.d = log.d or width
     if not log.rounds:
         raise LogError(f"no fednpg traffic in {path}")
     log.algo = algos.most_common(1)[0][0]
     return log
+
+
+def _verify(log: LogAudit, verifier: Verifier, data: bytes, topic: str) -> None:
+    from msgs_adapter.codec import from_cdr  # rclpy's deserializer, only when verifying
+    try:
+        env = from_cdr(data)
+    except EnvelopeError:
+        return  # counted as bytes; replay names it
+    reason = verifier.check(env)
+    log.signatures["verified" if reason is None else reason.split(":")[0]] += 1
+    if reason is not None:
+        log.forgeries.append(f"{reason} (on {topic})")
 
 
 # ---- output -------------------------------------------------------------------------
@@ -170,6 +192,11 @@ def table(log: LogAudit) -> str:
                                                       for k, b in sorted(log.control.items())))
     if log.unparsed.messages:
         lines.append(f"not fednpg/1: {log.unparsed.messages} msgs, {log.unparsed.wire:,} B")
+    if log.signatures:
+        lines.append("signatures: " + ", ".join(f"{n} {k}" for k, n in sorted(log.signatures.items())))
+        lines += [f"  {f}" for f in log.forgeries]
+    else:
+        lines.append("signatures: not checked (no keys/ next to the log; pass --keys)")
     return "\n".join(lines)
 
 
@@ -190,6 +217,7 @@ def as_dict(log: LogAudit) -> dict:
                    "downlink": _bytes(log.downlink_total())},
         "control": {k: _bytes(b) for k, b in sorted(log.control.items())},
         "unparsed": _bytes(log.unparsed),
+        "signatures": dict(log.signatures), "forgeries": log.forgeries,
     }
 
 
@@ -225,8 +253,8 @@ def plot(logs: list[LogAudit], out: str | Path) -> Path:
     return out
 
 
-def main(paths: list[str], as_json: bool = False, plot_to: str | None = None) -> int:
-    logs = [audit(p) for p in paths]
+def main(paths: list[str], as_json: bool = False, plot_to: str | None = None, keys: str | None = None) -> int:
+    logs = [audit(p, load_verifier(p, keys)) for p in paths]
     if as_json:
         print(json.dumps({"logs": [as_dict(g) for g in logs]}, indent=1))
     else:

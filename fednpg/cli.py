@@ -111,12 +111,34 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
 def cmd_audit(args: argparse.Namespace) -> int:
     from .audit import main as audit_main
-    return audit_main(args.logs, as_json=args.json, plot_to=args.plot)
+    return audit_main(args.logs, as_json=args.json, plot_to=args.plot, keys=args.keys)
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
     from .replay import main as replay_main
-    return replay_main(args.log, args.config, args.atol)
+    return replay_main(args.log, args.config, args.atol, args.keys)
+
+
+def _agent_ids(text: str) -> list[int]:
+    """``0-7`` or ``0,2,5`` (or a mix: ``0-3,8``)."""
+    ids: list[int] = []
+    try:
+        for part in text.split(","):
+            lo, _, hi = part.partition("-")
+            ids += list(range(int(lo), int(hi or lo) + 1))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"agent ids look like 0-7 or 0,2,5, got {text!r}") from None
+    if not ids or min(ids) < 0:
+        raise argparse.ArgumentTypeError(f"agent ids look like 0-7 or 0,2,5, got {text!r}")
+    return sorted(set(ids))
+
+
+def cmd_keys(args: argparse.Namespace) -> int:
+    from msgs_adapter.signing import init_keys
+    written = init_keys(args.dir, args.agents)
+    print(f"wrote {len(written) // 2} key pairs to {args.dir}: give each robot its agent_<id>.key and "
+          f"server.pub, the server server.key and every agent_<id>.pub (private keys are mode 0600)")
+    return 0
 
 
 def parser() -> argparse.ArgumentParser:
@@ -146,12 +168,20 @@ def parser() -> argparse.ArgumentParser:
     au.add_argument("logs", nargs="+", help="traffic.mcap files or run directories (split parts are read too)")
     au.add_argument("--json", action="store_true", help="machine-readable output")
     au.add_argument("--plot", metavar="OUT.png", help="overhead figure: uplink bytes per agent over rounds")
+    au.add_argument("--keys", help="the fleet's public keys, to verify signatures (default: keys/ next to the log)")
     au.set_defaults(func=cmd_audit)
     rp = sub.add_parser("replay", help="recompute the server from a traffic log and check every broadcast")
     rp.add_argument("log", help="traffic.mcap or a run directory")
     rp.add_argument("--config", help="the run's config.yaml (default: next to the log)")
     rp.add_argument("--atol", type=float, default=1e-9, help="largest accepted |recorded - recomputed|")
+    rp.add_argument("--keys", help="the fleet's public keys (default: keys/ next to the log)")
     rp.set_defaults(func=cmd_replay)
+    k = sub.add_parser("keys", help="the fleet's Ed25519 keys (every message is signed)")
+    ksub = k.add_subparsers(dest="keys_command", required=True)
+    ki = ksub.add_parser("init", help="a key pair for the server and for each agent")
+    ki.add_argument("dir", help="directory to write them to (created, mode 0700)")
+    ki.add_argument("--agents", type=_agent_ids, required=True, help="agent ids, e.g. 0-7")
+    ki.set_defaults(func=cmd_keys)
     return p
 
 

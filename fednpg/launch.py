@@ -25,6 +25,7 @@ from fednpg_agent_node.initial import write_initial_checkpoint
 from fednpg_server_node import checkpoint
 from fednpg_server_node.run_log import Progress
 from msgs_adapter.dds_env import apply_large_message_profile
+from msgs_adapter.signing import init_keys
 
 from .config import SERVER_KEYS, RunConfig
 from .runs import write_config
@@ -61,10 +62,10 @@ def node_params(cfg: RunConfig, out: Path, opts: LaunchOptions) -> tuple[dict, l
     server.update(algo=cfg.algo, seed=cfg.seed, run_dir=str(out.resolve()), iterations=cfg.iterations,
                   agents=list(range(cfg.agents)), keep_checkpoints=cfg.keep_checkpoints,
                   round_timeout_s=float(opts.round_timeout_s), start_timeout_s=float(opts.start_timeout_s),
-                  extra_subscribers=int(opts.record),
+                  extra_subscribers=int(opts.record), keys_dir=str(keys_dir(out)),
                   checkpoint=str(checkpoint.path_for(out.resolve() / "checkpoints", 0)))
     agent = {k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(cfg.agent).items()}
-    agents = [{**agent, "agent_id": i, "seed": cfg.seed} for i in range(cfg.agents)]
+    agents = [{**agent, "agent_id": i, "seed": cfg.seed, "keys_dir": str(keys_dir(out))} for i in range(cfg.agents)]
     return server, agents
 
 
@@ -164,9 +165,16 @@ def _signal_group(p: subprocess.Popen, sig: int) -> None:
         pass
 
 
+def keys_dir(out: Path) -> Path:
+    return out.resolve() / "keys"
+
+
 def prepare(cfg: RunConfig, out: Path) -> None:
-    """config.yaml and the round-0 server checkpoint (theta^0 is the policy's seeded init)."""
+    """config.yaml, the fleet's keys (every node signs what it sends) and the round-0 server
+    checkpoint (theta^0 is the policy's seeded init)."""
     write_config(out, cfg)
+    if not keys_dir(out).exists():
+        init_keys(keys_dir(out), list(range(cfg.agents)))
     write_initial_checkpoint(checkpoint.path_for(out / "checkpoints", 0), cfg.env, cfg.agent.hidden, cfg.seed,
                              cfg.server, list(range(cfg.agents)), checkpoint_meta(cfg))
 

@@ -34,6 +34,9 @@ Design choices a user may want to know:
   reply that came after the round closed cannot be told apart yet (as with late updates).
 - With observation normalisation, every global's moments must be the merge of the
   moments the previous rounds' replies carried, like theta and y.
+- Signatures: with the fleet's public keys (``keys/`` of the run, or ``--keys``) every message
+  is verified before anything else, as the nodes do; an unsigned or forged one is injected,
+  named with the key that really signed it when that is one of the fleet's.
 - ``delta``, ``eta``, the step rule, the algorithm, ``obs_norm`` and the selection seed come from
   config.yaml (default: next to the log). admm, fednpg, fednpg-cg and fedppo are all replayed.
 """
@@ -50,8 +53,10 @@ from fednpg_server_node.config import ServerConfig
 from fednpg_server_node.server import FedServer, RoundResult, ServerState
 from msgs_adapter.envelope import AGENT_KINDS, Envelope, EnvelopeError, parse_label
 from msgs_adapter.mcap_io import VECTOR_TYPE, LogError, cdr_layout, read_log, series
+from msgs_adapter.signing import Verifier
 
 from .config import from_dict
+from .runs import load_verifier
 
 
 @dataclass
@@ -271,9 +276,12 @@ def _decode(raw: bytes) -> Envelope:
     return from_cdr(raw)
 
 
-def replay(log: str | Path, cfg: ServerConfig, agent_ids: list[int], atol: float = 1e-9) -> Report:
+def replay(log: str | Path, cfg: ServerConfig, agent_ids: list[int], atol: float = 1e-9,
+           verifier: Verifier | None = None) -> Report:
     """Replay a (possibly split) log; rounds are handled once the log has moved two rounds on,
-    so memory holds about three rounds of messages, whatever the run's length."""
+    so memory holds about three rounds of messages, whatever the run's length. With a
+    ``verifier`` every message's signature is checked first: one that fails is named with its
+    real signer (if it is one of the fleet's keys) and left out, as the nodes left it out."""
     rp = Replayer(cfg, agent_ids, atol)
     pending_b: dict[int, list[Envelope]] = defaultdict(list)
     pending_u: dict[int, list[Upd]] = defaultdict(list)
@@ -309,6 +317,10 @@ def replay(log: str | Path, cfg: ServerConfig, agent_ids: list[int], atol: float
             env, error = _decode(rec.data), ""
         except EnvelopeError as err:
             env, error = None, str(err)
+        forged = verifier.check(env) if verifier is not None and env is not None else None
+        if forged:
+            rp.problem(Problem(k, "injected", f"{forged} (on {rec.topic})", agent))
+            continue
         if kind in AGENT_KINDS:
             pending_u[k].append(Upd(env, agent, kind, error))
         elif env is not None:
@@ -342,8 +354,12 @@ def summary(report: Report) -> str:
     return "\n".join(lines)
 
 
-def main(log: str, config: str | None = None, atol: float = 1e-9) -> int:
+def main(log: str, config: str | None = None, atol: float = 1e-9, keys: str | None = None) -> int:
     cfg, agents = load_server_config(log, config)
-    report = replay(log, cfg, agents, atol)
+    verifier = load_verifier(log, keys)
+    report = replay(log, cfg, agents, atol, verifier)
+    if verifier is None:
+        report.problems.append(Problem(0, "note", "signatures not checked: no keys/ next to the log (pass --keys)",
+                                       fatal=False))
     print(summary(report))
     return 0 if report.passed else 1

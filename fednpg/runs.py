@@ -9,6 +9,8 @@ from pathlib import Path
 import yaml
 
 from msgs_adapter.checks import ConfigError
+from msgs_adapter.mcap_io import series
+from msgs_adapter.signing import Verifier
 
 from .config import RunConfig, from_dict, versions
 
@@ -47,3 +49,11 @@ def rounds_done(run: str | Path) -> int:
     rows = list(csv.reader(io.StringIO(text[:text.rfind("\n") + 1])))
     complete = [row for row in rows[1:] if len(row) == len(rows[0])]
     return int(complete[-1][0]) if complete else 0
+
+
+def load_verifier(log: str | Path, keys: str | None) -> Verifier | None:
+    """The fleet's public keys: ``keys``, or the run directory's ``keys/`` next to the log."""
+    path = Path(keys) if keys else series(log)[0].parent / "keys"
+    if not keys and not path.is_dir():
+        return None
+    return Verifier.load(path)

@@ -21,6 +21,7 @@ from msgs_adapter.codec import to_msg  # noqa: E402
 from msgs_adapter.envelope import Envelope, make  # noqa: E402
 from msgs_adapter.mcap_io import SplitWriter, Topic, type_hash  # noqa: E402
 from msgs_adapter.moments import Moments  # noqa: E402
+from msgs_adapter.signing import Signer, init_keys, principal  # noqa: E402
 
 VEC = "std_msgs/msg/Float64MultiArray"
 QOS = "- history: unknown\n  depth: 0\n  reliability: reliable\n  durability: volatile\n"
@@ -61,10 +62,11 @@ def fake_reply(algo: str, b: Envelope, agent: int, rng: np.random.Generator, h: 
 
 
 def synthetic_run(out: Path, algo: str = "admm", rounds: int = 3, agents: int = 3, d: int = 8,
-                  seed: int = 0, drop: frozenset = frozenset(), **settings) -> Path:
+                  seed: int = 0, drop: frozenset = frozenset(), signed: bool = False, **settings) -> Path:
     """A run directory with config.yaml and a traffic.mcap made by a real FedServer and
     fake agents, in the order a recorder would see it. Agents in ``drop`` (round, agent)
-    do not answer that round: the server goes on without them."""
+    do not answer that round: the server goes on without them. ``signed``: the run has
+    ``keys/`` and every message is signed by its sender, as on a fleet."""
     cfg = from_dict({"algo": algo, "agents": agents, "iterations": rounds, "seed": seed, "cg_iters": 4, **settings})
     out.mkdir(parents=True, exist_ok=True)
     write_config(out, cfg)
@@ -78,7 +80,13 @@ def synthetic_run(out: Path, algo: str = "admm", rounds: int = 3, agents: int = 
     t = [1_000]
     probe = None
 
+    signers = {}
+    if signed:
+        init_keys(out / "keys", list(range(agents)))
+        signers = {a: Signer.load(out / "keys", principal(a)) for a in [None, *range(agents)]}
+
     def put(topic: str, env: Envelope) -> None:
+        env = signers[env.agent].sign(env) if signers else env
         t[0] += 1_000
         w.write(vec_topic(topic), cdr(env), t[0], t[0] - 10)
 

@@ -9,6 +9,7 @@ from mcaputil import cdr, label_of, rewrite, synthetic_run  # noqa: I001  (skips
 
 from fednpg.audit import audit
 from fednpg.replay import load_server_config, replay, summary
+from fednpg.runs import load_verifier
 from msgs_adapter.codec import from_cdr
 from msgs_adapter.envelope import make
 
@@ -17,7 +18,7 @@ D = 8
 
 def run_replay(log):
     cfg, agents = load_server_config(log, None)
-    return replay(log, cfg, agents)
+    return replay(log, cfg, agents, verifier=load_verifier(log, None))
 
 
 def updates(msgs, rnd=None, agent=None):
@@ -266,3 +267,42 @@ def test_altered_moments_diverge_at_the_next_global(tmp_path, who):
     report = run_replay(tamper(tmp_path, log, edit))
     first = report.first_divergence()
     assert not report.passed and first.round == 2 and "theta^2" in first.detail, summary(report)
+
+
+def test_a_signed_log_replays_and_a_forgery_is_named_with_its_real_signer(tmp_path):
+    """Agent 2 (authenticated, but compromised) sends a scaled y_i in agent 0's name in round 2.
+    The nodes drop it; replay and audit verify every signature, name agent 2, and the
+    broadcasts still fit: the forgery never entered y."""
+    from msgs_adapter.signing import Signer
+    log = synthetic_run(tmp_path / "r", "admm", rounds=3, d=D, signed=True)
+    report = run_replay(log)
+    assert report.passed and report.max_error == 0.0, summary(report)
+    a = audit(log, load_verifier(log, None))
+    assert set(a.signatures) == {"verified"} and a.signatures["verified"] == 1 + 3 * (1 + 3 * 3 + 2)
+    mallory = Signer.load(tmp_path / "r" / "keys", "agent_2")
+
+    def edit(msgs):
+        i = next(i for i in updates(msgs, rnd=2, agent=0) if label_of(msgs[i][-1])["kind"] == "update")
+        env = from_cdr(msgs[i][-1])
+        forged = mallory.sign(make("update", "admm", 2, [env.rows[0] * 1e6, env.rows[1]], agent=0, eps=1,
+                                   ret="1.0", steps=10))
+        msgs.insert(i, (msgs[i][0], msgs[i][1], msgs[i][2] - 1, msgs[i][3] - 1, cdr(forged)))
+        return msgs
+
+    bad = tamper(tmp_path, log, edit)
+    (bad.parent / "keys").symlink_to(tmp_path / "r" / "keys")
+    report = run_replay(bad)
+    assert not report.passed and report.first_divergence() is None, summary(report)
+    injected = [p for p in report.problems if p.what == "injected"]
+    assert len(injected) == 1 and injected[0].round == 2 and injected[0].agent == 0
+    assert "forged: kind=update round=2 claims to be from agent_0, signed by agent_2" in injected[0].detail
+    forged_audit = audit(bad, load_verifier(bad, None))
+    assert forged_audit.signatures["forged"] == 1 and "signed by agent_2" in forged_audit.forgeries[0]
+
+
+def test_an_unsigned_log_of_a_keyed_fleet_fails(tmp_path):
+    log = synthetic_run(tmp_path / "r", "admm", rounds=2, d=D)
+    from msgs_adapter.signing import init_keys
+    init_keys(tmp_path / "r" / "keys", [0, 1, 2])
+    report = run_replay(log)
+    assert not report.passed and all(p.detail.startswith("unsigned") for p in report.problems if p.fatal)

@@ -1,5 +1,6 @@
-"""A rogue agent publishing malformed, stale, foreign and duplicate updates over real DDS:
-none is aggregated, each is logged and counted, nothing crashes."""
+"""A compromised robot (it holds agent 1's key) publishing malformed, stale, foreign, forged
+and duplicate messages over real DDS, and a forged broadcast that would stop every agent:
+none is aggregated or obeyed, each is logged and counted, nothing crashes."""
 from __future__ import annotations
 
 import json
@@ -21,11 +22,12 @@ from fednpg_server_node import checkpoint  # noqa: E402
 from msgs_adapter import qos  # noqa: E402
 from msgs_adapter.codec import from_msg, to_msg  # noqa: E402
 from msgs_adapter.envelope import make  # noqa: E402
+from msgs_adapter.signing import Signer  # noqa: E402
 
 ROGUE_TOPIC = "/rogue/fednpg/agent_1/update"
 
 
-def bad_messages(rnd: int, d: int) -> dict[str, Float64MultiArray]:
+def bad_messages(rnd: int, d: int, sign) -> dict[str, Float64MultiArray]:
     ok = np.full(d, 1e-3)
     short = to_msg(make("update", "admm", rnd, [ok, ok], agent=1))
     short.data = short.data[:-1]
@@ -41,18 +43,19 @@ def bad_messages(rnd: int, d: int) -> dict[str, Float64MultiArray]:
         "NaN": nan_msg,
         "one dim": one_dim,
         "old version": old_version,
-        "stale": to_msg(make("update", "admm", rnd - 1, [1e6 * ok, ok], agent=1)),
-        "unknown agent": to_msg(make("update", "admm", rnd, [1e6 * ok, ok], agent=9)),
+        "stale": to_msg(sign(make("update", "admm", rnd - 1, [1e6 * ok, ok], agent=1))),
+        "unknown agent, no key": to_msg(sign(make("update", "admm", rnd, [1e6 * ok, ok], agent=9))),
+        "in agent 0's name": to_msg(sign(make("update", "admm", rnd, [1e6 * ok, ok], agent=0, eps=0, steps=300))),
     }
 
 
 def test_rogue_messages_are_rejected_counted_and_left_out(tmp_path):
     domain = fresh_domain()
-    cfg = from_dict({"env": "Swimmer-v4", "agents": 2, "iterations": 1, "steps": 300, "seed": 1,
+    cfg = from_dict({"env": "Swimmer-v4", "agents": 2, "iterations": 2, "steps": 300, "seed": 1,
                      "keep_checkpoints": 0})
     out = tmp_path / "run"
     prepare(cfg, out)
-    server_p, agents_p = node_params(cfg, out, LaunchOptions(round_timeout_s=60))
+    server_p, agents_p = node_params(cfg, out, LaunchOptions(round_timeout_s=8))
     (out / "params").mkdir()
     fed = Federation(out, ros_env(domain))
     ctx = rclpy.Context()
@@ -62,7 +65,9 @@ def test_rogue_messages_are_rejected_counted_and_left_out(tmp_path):
     executor.add_node(node)
     seen: dict[str, object] = {}
     d = int(checkpoint.load(checkpoint.path_for(out / "checkpoints", 0))[0].theta.size)
+    agent1 = Signer.load(out / "keys", "agent_1")  # the compromised robot's own key
     pub = node.create_publisher(Float64MultiArray, ROGUE_TOPIC, qos.large_vectors())
+    glob = node.create_publisher(Float64MultiArray, qos.GLOBAL_TOPIC, qos.large_vectors())
     reg = node.create_publisher(String, qos.REGISTER_TOPIC, qos.registration())
     statuses: list[dict] = []
     node.create_subscription(String, qos.STATUS_TOPIC, lambda m: statuses.append(json.loads(m.data)), qos.registration())
@@ -71,18 +76,26 @@ def test_rogue_messages_are_rejected_counted_and_left_out(tmp_path):
 
     def on_global(m):
         env = from_msg(m)
-        if env.round != 1 or "sent" in seen:
+        if env.kind != "global" or env.round != 1 or "sent" in seen:
             return
-        for msg in bad_messages(1, d).values():
+        for msg in bad_messages(1, d, agent1.sign).values():
             pub.publish(msg)
         mine = np.linspace(-1e-3, 1e-3, d)
-        pub.publish(to_msg(make("update", "admm", 1, [mine, mine], agent=1, eps=0, steps=300)))
-        pub.publish(to_msg(make("update", "admm", 1, [1e6 * mine, mine], agent=1, eps=0, steps=300)))  # duplicate
+        pub.publish(to_msg(agent1.sign(make("update", "admm", 1, [mine, mine], agent=1, eps=0, steps=300))))
+        pub.publish(to_msg(agent1.sign(make("update", "admm", 1, [1e6 * mine, mine], agent=1, eps=0,
+                                            steps=300))))  # duplicate
+        # the server's next broadcast, one round ahead, theta + 0.5 and done=1: unsigned, then
+        # signed with the robot's own key; the agents must neither run it nor stop
+        fake = make("global", "admm", 2, [env.rows[0] + 0.5, env.rows[1]], agents="0,1", done=1)
+        glob.publish(to_msg(fake))
+        glob.publish(to_msg(agent1.sign(fake)))
         seen["sent"], seen["mine"] = True, mine
 
     node.create_subscription(Float64MultiArray, qos.GLOBAL_TOPIC, on_global, qos.large_vectors())
     try:
-        reg.publish(String(data=json.dumps({"agent": 1, "d": d, "update_topic": ROGUE_TOPIC})))
+        reg.publish(String(data=json.dumps({"agent": 0, "d": d, "update_topic": ROGUE_TOPIC})))  # hijack: unsigned
+        reg.publish(String(data=json.dumps(agent1.sign_registration({"agent": 0, "d": d, "update_topic": ROGUE_TOPIC}))))
+        reg.publish(String(data=json.dumps(agent1.sign_registration({"agent": 1, "d": d, "update_topic": ROGUE_TOPIC}))))
         reg.publish(String(data="{not json"))  # a malformed registration is rejected too
         reg.publish(String(data=json.dumps({"agent": 0, "d": d, "update_topic": "bad_topic!!"})))  # crashed the server
         fed.start("server", "fednpg_server_node.node", write_params(out / "params" / "server.yaml", server_p))
@@ -100,12 +113,20 @@ def test_rogue_messages_are_rejected_counted_and_left_out(tmp_path):
     assert fed.procs["server"].returncode == 0
     state = checkpoint.load(checkpoint.path_for(out / "checkpoints", 1))[0]
     assert np.array_equal(state.y, np.mean([seen["y0"], seen["mine"]], axis=0))
-    assert dict(state.rejected) == {"malformed": 6, "stale": 1, "unknown agent": 1, "duplicate": 1}
-    assert metrics_rows(out)[0]["rejected"] == "9" and metrics_rows(out)[0]["participants"] == "2"
+    rejected = dict(checkpoint.load(checkpoint.path_for(out / "checkpoints", 2))[0].rejected)
+    # 4 malformed on the wire + 2 registrations; agent 9 has no key; agent 0's registration and
+    # update in the robot's hand are forgeries
+    assert rejected == {"malformed": 6, "stale": 1, "unsigned": 2, "forged": 2, "duplicate": 1}, rejected
+    rows = metrics_rows(out)
+    assert rows[0]["participants"] == "2" and rows[1]["participants"] == "1"  # the rogue sits round 2 out
     log = (out / "logs" / "server.log").read_text()
     rejected_lines = [line for line in log.splitlines() if "rejected:" in line]
     # a flood is one line per category per 5 s, and the round's end says how many went unlogged
     firsts = [line for line in rejected_lines if " more " not in line]
-    assert len(firsts) == 4 and any("more 'malformed'" in line for line in rejected_lines), rejected_lines
+    assert len(firsts) == 5 and any("more 'malformed'" in line for line in rejected_lines), rejected_lines
+    assert any("claims to be from agent_0, signed by agent_1" in line for line in rejected_lines)
     assert all(len(line) < 400 for line in rejected_lines) and "Traceback" not in log
     assert statuses and statuses[-1]["rejected"].get("malformed") == 6
+    agent_log = (out / "logs" / "agent_0.log").read_text()
+    assert "ignored broadcast: unsigned" in agent_log and "ignored broadcast: forged" in agent_log
+    assert "shutting down" in agent_log and agent_log.count("shutting down") == 1  # on the real done only

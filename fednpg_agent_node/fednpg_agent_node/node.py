@@ -22,7 +22,8 @@ from msgs_adapter import qos  # noqa: E402
 from msgs_adapter.checks import ConfigError  # noqa: E402
 from msgs_adapter.codec import from_msg, to_msg  # noqa: E402
 from msgs_adapter.envelope import EnvelopeError  # noqa: E402
-from msgs_adapter.node_main import guarded, run_node  # noqa: E402
+from msgs_adapter.node_main import Throttled, guarded, keys, run_node  # noqa: E402
+from msgs_adapter.signing import SERVER, principal  # noqa: E402
 
 from .agent import FedAgent, limit_threads  # noqa: E402
 from .config import AgentConfig, task_defaults  # noqa: E402
@@ -35,19 +36,23 @@ class AgentNode(Node):
         self.declare_parameter("seed", 0)
         self.declare_parameter("env_id", "Swimmer-v4")
         self.declare_parameter("global_topic", qos.GLOBAL_TOPIC)
+        self.declare_parameter("keys_dir", "")
+        self.declare_parameter("allow_unsigned", False)
         agent_id = self.get_parameter("agent_id").value
         seed = self.get_parameter("seed").value
         if agent_id < 0 or seed < 0:
             raise ConfigError(f"agent_id and seed must be non-negative, got {agent_id}, {seed}")
         self.agent = FedAgent(agent_id, self._config(), seed, log=self.get_logger().warning)
+        self.signer, self.verifier = keys(self, principal(agent_id), [SERVER])
+        self.throttled = Throttled(self)
         self.pub = self.create_publisher(Float64MultiArray, qos.update_topic(agent_id), qos.large_vectors())
         self.metrics = self.create_publisher(String, qos.metrics_topic(agent_id), qos.metrics())
         self.register = self.create_publisher(String, qos.REGISTER_TOPIC, qos.registration())
         self.create_subscription(Float64MultiArray, self.get_parameter("global_topic").value,
                                  self._on_global, qos.large_vectors())
-        self.register.publish(String(data=json.dumps({
-            "agent": agent_id, "d": self.agent.d, "update_topic": self.pub.topic_name,
-            "metrics_topic": self.metrics.topic_name, "node": self.get_fully_qualified_name()})))
+        info = {"agent": agent_id, "d": self.agent.d, "update_topic": self.pub.topic_name,
+                "metrics_topic": self.metrics.topic_name, "node": self.get_fully_qualified_name()}
+        self.register.publish(String(data=json.dumps(self.signer.sign_registration(info) if self.signer else info)))
         self.done = False
         self.get_logger().info(f"agent {agent_id}: {self.agent.cfg.env_id} {self.agent.cfg.algo} d={self.agent.d}, "
                                f"publishing on {self.pub.topic_name}")
@@ -72,6 +77,10 @@ class AgentNode(Node):
     def _on_global(self, msg: Float64MultiArray) -> None:
         try:
             env = from_msg(msg)
+            forged = self.verifier.check(env) if self.verifier else None
+            if forged:  # before anything is acted on: a forged done=1 once stopped every agent
+                self.throttled.warning(forged.split(":")[0], f"ignored broadcast: {forged}")
+                return
             if env.extra.get("done") == "1":
                 self.get_logger().info(f"server finished after round {env.round - 1}: shutting down")
                 self.done = True
@@ -82,7 +91,7 @@ class AgentNode(Node):
             return
         if reply is None:
             return
-        self.pub.publish(to_msg(reply))
+        self.pub.publish(to_msg(self.signer.sign(reply) if self.signer else reply))
         rep = self.agent.report
         if rep is not None and rep.round == env.round and env.kind == "global":
             self.metrics.publish(String(data=json.dumps({

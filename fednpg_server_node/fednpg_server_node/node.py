@@ -18,9 +18,8 @@ from msgs_adapter.dds_env import apply_large_message_profile
 apply_large_message_profile()  # before rclpy loads the RMW: large-message Fast DDS profile
 
 import rclpy  # noqa: E402
-from rclpy.exceptions import ParameterUninitializedException  # noqa: E402
+from rclpy.exceptions import InvalidTopicNameException, ParameterUninitializedException  # noqa: E402
 from rclpy.node import Node  # noqa: E402
-from rclpy.exceptions import InvalidTopicNameException  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.validate_full_topic_name import validate_full_topic_name  # noqa: E402
 from std_msgs.msg import Float64MultiArray, String  # noqa: E402
@@ -29,7 +28,8 @@ from msgs_adapter import qos  # noqa: E402
 from msgs_adapter.checks import ConfigError  # noqa: E402
 from msgs_adapter.codec import from_msg, to_msg  # noqa: E402
 from msgs_adapter.envelope import EnvelopeError  # noqa: E402
-from msgs_adapter.node_main import guarded, run_node  # noqa: E402
+from msgs_adapter.node_main import guarded, keys, run_node  # noqa: E402
+from msgs_adapter.signing import SERVER, principal  # noqa: E402
 
 from . import checkpoint  # noqa: E402
 from .config import ServerConfig  # noqa: E402
@@ -59,6 +59,7 @@ class ServerNode(Node):
         if not ids:
             raise ConfigError("no agent ids: set the 'agents' parameter, e.g. [0, 1, 2]")
         self.server = FedServer(self.cfg, [int(i) for i in ids], state, log=self.get_logger().warning)
+        self.signer, self.verifier = keys(self, SERVER, [principal(a) for a in self.server.agent_ids])
         self.recorder = RunRecorder(self.run_dir, p["keep_checkpoints"], {**meta, "agents": self.server.agent_ids},
                                     append=state.round > 0)
         self.progress = Progress(self.iterations, start=state.round)
@@ -81,7 +82,7 @@ class ServerNode(Node):
             "run_dir": "runs/ros", "checkpoint": "", "agents": Parameter.Type.INTEGER_ARRAY,
             **{k: getattr(ServerConfig(), k) for k in SERVER_FIELDS},
             "iterations": 10, "keep_checkpoints": 5, "round_timeout_s": 600.0, "start_timeout_s": 300.0,
-            "global_topic": qos.GLOBAL_TOPIC, "extra_subscribers": 0,
+            "global_topic": qos.GLOBAL_TOPIC, "extra_subscribers": 0, "keys_dir": "", "allow_unsigned": False,
         }
         for name, value in defaults.items():
             self.declare_parameter(name, value)
@@ -104,6 +105,10 @@ class ServerNode(Node):
             reason = str(err).splitlines()[0] if str(err) else type(err).__name__
             self.server.reject("malformed", f"malformed: registration {msg.data[:80]!r}: {reason}")
             return
+        forged = self.verifier.check_registration(info) if self.verifier else None
+        if forged:  # a rogue registering first used to hijack the agent's slot
+            self.server.reject(forged.split(":")[0], forged)
+            return
         if agent in self.registered:
             return
         if agent not in self.server.agent_ids or d != self.server.d:
@@ -121,6 +126,11 @@ class ServerNode(Node):
             env = from_msg(msg)
         except EnvelopeError as err:
             self.server.reject("malformed", f"malformed: {err}")
+            self._publish_status()
+            return
+        forged = self.verifier.check(env) if self.verifier else None
+        if forged:  # before any other check: the claimed agent= is bound to that agent's key
+            self.server.reject(forged.split(":")[0], forged)
             self._publish_status()
             return
         if self.server.offer(env) is not None:
@@ -194,7 +204,7 @@ class ServerNode(Node):
             self._broadcast(out)
 
     def _broadcast(self, env) -> None:
-        self.pub.publish(to_msg(env))
+        self.pub.publish(to_msg(self.signer.sign(env) if self.signer else env))
         self.deadline = time.monotonic() + self.timeout
 
     def _publish_status(self) -> None:
@@ -205,7 +215,7 @@ class ServerNode(Node):
     def _finish(self) -> None:
         """Tell the agents to stop (a final global with done=1), then leave spin()."""
         st = self.server.state
-        self.pub.publish(to_msg(self.server.closing()))
+        self._broadcast(self.server.closing())
         self.pub.wait_for_all_acked(rclpy.duration.Duration(seconds=10))
         self.recorder.close()
         self.get_logger().info(f"finished {st.round} rounds; rejected {dict(st.rejected) or 'nothing'}")

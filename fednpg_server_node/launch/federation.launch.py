@@ -16,6 +16,7 @@ from fednpg_agent_node.config import task_defaults
 from fednpg_agent_node.initial import write_initial_checkpoint
 from fednpg_server_node import checkpoint
 from fednpg_server_node.config import ServerConfig
+from msgs_adapter.signing import init_keys
 
 ARGS = {"env": "Swimmer-v4", "agents": "4", "algo": "admm", "iterations": "10", "seed": "0",
         "run_dir": "runs/launch", "round_timeout_s": "300.0", "obs_norm": "false"}
@@ -27,15 +28,19 @@ def _nodes(context):
     hidden = tuple(task_defaults(a["env"])["hidden"])
     ck = checkpoint.path_for(run_dir / "checkpoints", 0)
     obs_norm = a["obs_norm"].lower() in ("true", "1")
+    keys = run_dir / "keys"
+    if not keys.exists():
+        init_keys(keys, list(range(n)))
     write_initial_checkpoint(ck, a["env"], hidden, seed, ServerConfig(algo=a["algo"], seed=seed, obs_norm=obs_norm),
                              list(range(n)),
                              {"algo": a["algo"], "env": a["env"], "seed": seed})
     server = Node(package="fednpg_server_node", executable="fednpg_server", output="screen", parameters=[{
         "run_dir": str(run_dir), "checkpoint": str(ck), "agents": list(range(n)), "algo": a["algo"],
         "iterations": int(a["iterations"]), "seed": seed, "round_timeout_s": float(a["round_timeout_s"]),
-        "obs_norm": obs_norm}])
+        "obs_norm": obs_norm, "keys_dir": str(keys)}])
     agents = [Node(package="fednpg_agent_node", executable="fednpg_agent", namespace=f"robot_{i}", output="screen",
-                   parameters=[{"agent_id": i, "seed": seed, "env_id": a["env"], "algo": a["algo"]}])
+                   parameters=[{"agent_id": i, "seed": seed, "env_id": a["env"], "algo": a["algo"],
+                                "keys_dir": str(keys)}])
               for i in range(n)]
     return [server, *agents]
 

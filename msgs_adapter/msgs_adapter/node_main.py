@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import functools
 import sys
+import time
 from typing import Callable
 
 import rclpy
@@ -16,6 +17,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from .checks import ConfigError
+from .signing import Signer, Verifier
 
 
 def run_node(make_node: Callable[[], Node], prog: str, argv: list[str] | None = None,
@@ -40,6 +42,25 @@ def run_node(make_node: Callable[[], Node], prog: str, argv: list[str] | None = 
     return code
 
 
+class Throttled:
+    """Warnings of one category at most once per ``interval_s``, saying how many were held back
+    (rclpy's throttle is per call site and drops the count)."""
+
+    def __init__(self, node: Node, interval_s: float = 5.0):
+        self.node, self.interval = node, interval_s
+        self.last: dict[str, tuple[float, int]] = {}
+
+    def warning(self, category: str, message: str) -> None:
+        now = time.monotonic()
+        last, held = self.last.get(category, (-float("inf"), 0))
+        if now - last < self.interval:
+            self.last[category] = (last, held + 1)
+            return
+        more = f" (and {held} more since the last such line)" if held else ""
+        self.node.get_logger().warning(message + more)
+        self.last[category] = (now, 0)
+
+
 def guarded(callback: Callable) -> Callable:
     """A subscription or timer callback that cannot take its node down: whatever a message
     makes it raise is logged in one line (as a bug: the checks should have caught it) and the
@@ -52,3 +73,17 @@ def guarded(callback: Callable) -> Callable:
             self.get_logger().error(f"{callback.__name__} failed, message dropped: {type(err).__name__}: {err}")
             return None
     return run
+
+
+def keys(node: Node, me: str, peers: list[str]) -> tuple[Signer | None, Verifier | None]:
+    """This node's signer and its peers' verifier, from the ``keys_dir`` parameter. Without
+    keys a node refuses to start unless ``allow_unsigned`` says so (and then warns)."""
+    keys_dir = node.get_parameter("keys_dir").value
+    if keys_dir:
+        return Signer.load(keys_dir, me), Verifier.load(keys_dir, peers)
+    if not node.get_parameter("allow_unsigned").value:
+        raise ConfigError("no keys_dir: messages are signed (fednpg keys init DIR, then -p keys_dir:=DIR), "
+                          "or set allow_unsigned:=true to run unauthenticated")
+    node.get_logger().warning("allow_unsigned: messages are neither signed nor verified; anything on this "
+                              "ROS domain can forge them")
+    return None, None

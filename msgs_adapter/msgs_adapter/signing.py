@@ -1,0 +1,156 @@
+"""Ed25519 signatures on every fednpg message: who sent it, unaltered, for this round and kind.
+
+The registry wheels' Fast DDS has no DDS-Security, so anything on the domain can publish on
+any topic, and the CRC in a label is no authentication. Every message therefore carries
+``sig=`` in its label: an Ed25519 signature (``cryptography``) over the rest of the label
+(kind, algo, round, agent, d and every other key, so an old message replayed into another
+round fails) and the SHA-256 of the payload. The key that must verify it is the claimed
+sender's: the server's for broadcasts, agent i's for ``agent=i``, whatever topic it came on.
+Registrations (JSON) carry the same signature over their other fields.
+
+Key files (``fednpg keys init``): ``server.key`` / ``agent_<i>.key`` (PKCS#8 PEM, mode 0600,
+one per machine) and the matching ``.pub`` files, which every participant may hold.
+"""
+from __future__ import annotations
+
+import base64
+import dataclasses
+import hashlib
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+from cryptography.exceptions import InvalidSignature
+from cryptography.hazmat.primitives import serialization
+from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
+
+from .checks import ConfigError
+from .envelope import Envelope
+
+SIG = "sig"
+SERVER = "server"
+
+
+def principal(agent: int | None) -> str:
+    """The key name a message must be signed with: its claimed sender."""
+    return SERVER if agent is None else f"agent_{agent}"
+
+
+def signed_bytes(env: Envelope) -> bytes:
+    """What a signature covers: the label without ``sig=``, and the payload's SHA-256."""
+    unsigned = dataclasses.replace(env, extra={k: v for k, v in env.extra.items() if k != SIG})
+    h = hashlib.sha256(memoryview(np.ascontiguousarray(env.rows)).cast("B"))
+    h.update(memoryview(np.ascontiguousarray(env.stats)).cast("B"))
+    return unsigned.label().encode() + b"\n" + h.digest()
+
+
+def _b64(raw: bytes) -> str:
+    return base64.urlsafe_b64encode(raw).decode().rstrip("=")
+
+
+def _unb64(text: str) -> bytes:
+    return base64.urlsafe_b64decode(text + "=" * (-len(text) % 4))
+
+
+def _registration_bytes(info: dict) -> bytes:
+    return json.dumps({k: v for k, v in info.items() if k != SIG}, sort_keys=True).encode()
+
+
+class Signer:
+    def __init__(self, key: Ed25519PrivateKey, name: str):
+        self.key, self.name = key, name
+
+    @classmethod
+    def load(cls, keys_dir: str | Path, name: str) -> "Signer":
+        path = Path(keys_dir) / f"{name}.key"
+        try:
+            key = serialization.load_pem_private_key(path.read_bytes(), password=None)
+        except (OSError, ValueError, TypeError) as err:
+            raise ConfigError(f"cannot read private key {path}: {err}") from None
+        if not isinstance(key, Ed25519PrivateKey):
+            raise ConfigError(f"{path} is not an Ed25519 private key")
+        return cls(key, name)
+
+    def sign(self, env: Envelope) -> Envelope:
+        sig = _b64(self.key.sign(signed_bytes(env)))
+        return dataclasses.replace(env, extra={**{k: v for k, v in env.extra.items() if k != SIG}, SIG: sig})
+
+    def sign_registration(self, info: dict) -> dict:
+        return {**info, SIG: _b64(self.key.sign(_registration_bytes(info)))}
+
+
+class Verifier:
+    """The public keys of a fleet; ``check`` says why a message must not be used, or None."""
+
+    def __init__(self, keys: dict[str, Ed25519PublicKey]):
+        self.keys = keys
+
+    @classmethod
+    def load(cls, keys_dir: str | Path, names: list[str] | None = None) -> "Verifier":
+        """Every ``*.pub`` in ``keys_dir`` (``names``: these must be among them)."""
+        keys = {}
+        for path in sorted(Path(keys_dir).glob("*.pub")):
+            try:
+                key = serialization.load_pem_public_key(path.read_bytes())
+            except (OSError, ValueError) as err:
+                raise ConfigError(f"cannot read public key {path}: {err}") from None
+            if not isinstance(key, Ed25519PublicKey):
+                raise ConfigError(f"{path} is not an Ed25519 public key")
+            keys[path.stem] = key
+        missing = sorted(set(names or []) - set(keys))
+        if missing:
+            raise ConfigError(f"no public key for {', '.join(missing)} in {keys_dir} (fednpg keys init)")
+        return cls(keys)
+
+    def _verify(self, name: str, sig: str, data: bytes) -> bool:
+        try:
+            self.keys[name].verify(_unb64(sig), data)
+            return True
+        except (InvalidSignature, ValueError, KeyError):
+            return False
+
+    def signer_of(self, sig: str, data: bytes) -> str | None:
+        """Whose key, if any, made this signature (to name the real sender of a forgery)."""
+        return next((name for name in self.keys if self._verify(name, sig, data)), None)
+
+    def _reason(self, claimed: str, sig: str | None, data: bytes, what: str) -> str | None:
+        if sig is None:
+            return f"unsigned: {what} claims to be from {claimed} and carries no signature"
+        if claimed not in self.keys:
+            return f"unsigned: {what} claims to be from {claimed}, which has no key in this fleet"
+        if self._verify(claimed, sig, data):
+            return None
+        real = self.signer_of(sig, data)
+        by = f"signed by {real}" if real else "signed by no key of this fleet (or altered)"
+        return f"forged: {what} claims to be from {claimed}, {by}"
+
+    def check(self, env: Envelope) -> str | None:
+        what = f"kind={env.kind} round={env.round}"
+        return self._reason(principal(env.agent), env.extra.get(SIG), signed_bytes(env), what)
+
+    def check_registration(self, info: dict) -> str | None:
+        return self._reason(principal(int(info["agent"])), info.get(SIG), _registration_bytes(info),
+                            "registration")
+
+
+def init_keys(keys_dir: str | Path, agents: list[int]) -> list[Path]:
+    """Write a key pair for the server and each agent; never overwrites a private key."""
+    out = Path(keys_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    os.chmod(out, 0o700)
+    written = []
+    for name in [SERVER, *(principal(a) for a in agents)]:
+        priv = out / f"{name}.key"
+        if priv.exists():
+            raise ConfigError(f"{priv} exists: keys are never overwritten (remove it to make a new one)")
+        key = Ed25519PrivateKey.generate()
+        fd = os.open(priv, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        with os.fdopen(fd, "wb") as f:
+            f.write(key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
+                                      serialization.NoEncryption()))
+        pub = out / f"{name}.pub"
+        pub.write_bytes(key.public_key().public_bytes(serialization.Encoding.PEM,
+                                                      serialization.PublicFormat.SubjectPublicKeyInfo))
+        written += [priv, pub]
+    return written
