@@ -77,6 +77,17 @@ def from_dict(values: dict[str, Any]) -> RunConfig:
     return RunConfig(**run, agent=agent, server=server)
 
 
+# Settings added after runs were first recorded, with the behaviour those runs had: a saved
+# config.yaml without the key describes a run made that way (replay, resume, experiments).
+LEGACY_DEFAULTS: dict[str, Any] = {"step": "paper", "mean_output": "tanh", "critic_normalize_targets": False,
+                                   "obs_norm": False}
+
+
+def from_saved(settings: dict[str, Any]) -> RunConfig:
+    """A recorded run's RunConfig: its config.yaml settings, keys it predates at their old behaviour."""
+    return from_dict({**LEGACY_DEFAULTS, **settings})
+
+
 def load_yaml(path: str | Path) -> dict[str, Any]:
     try:
         data = yaml.safe_load(Path(path).read_text()) or {}

@@ -55,7 +55,7 @@ from msgs_adapter.envelope import AGENT_KINDS, Envelope, EnvelopeError, parse_la
 from msgs_adapter.mcap_io import VECTOR_TYPE, LogError, cdr_layout, read_log, series
 from msgs_adapter.signing import Verifier
 
-from .config import from_dict
+from .config import from_saved
 from .runs import load_verifier
 
 
@@ -106,8 +106,7 @@ def load_server_config(log: str | Path, config: str | Path | None) -> tuple[Serv
         hint = "" if config else " (pass --config)"
         raise LogError(f"cannot read config {path}: {getattr(err, 'strerror', None) or err}{hint}") from None
     settings = dict(doc.get("settings", doc)) if isinstance(doc, dict) else {}
-    settings.setdefault("step", "paper")  # written before the line search existed: Algorithm 1's step
-    run = from_dict(settings)
+    run = from_saved(settings)  # a key the log predates has its old behaviour (no line search, ...)
     return run.server, list(range(run.agents))
 
 

@@ -12,7 +12,7 @@ from msgs_adapter.checks import ConfigError
 from msgs_adapter.mcap_io import series
 from msgs_adapter.signing import Verifier
 
-from .config import RunConfig, from_dict, versions
+from .config import RunConfig, from_saved, versions
 
 
 def write_config(out: Path, cfg: RunConfig, extra: dict | None = None) -> None:
@@ -36,7 +36,7 @@ def rewrite_settings(out: Path, cfg: RunConfig) -> None:
 
 def read_config(run: str | Path) -> RunConfig:
     doc = yaml.safe_load((Path(run) / "config.yaml").read_text())
-    return from_dict(doc["settings"])
+    return from_saved(doc["settings"])
 
 
 def rounds_done(run: str | Path) -> int:

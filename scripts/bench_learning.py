@@ -1,7 +1,7 @@
 """Our single-agent learner beside sb3-contrib TRPO (the paper's own base), in one run.
 
     python scripts/bench_learning.py [--tasks Swimmer-v4,Hopper-v4] [--seeds 0,1,2]
-        [--timesteps 1000000] [--learners admm,fednpg-cg,sb3-trpo,admm+obsnorm] [--jobs 2]
+        [--timesteps 1000000] [--learners admm,fednpg-cg,sb3-trpo,admm+rawobs] [--jobs 2]
         [--out runs/bench_learning] [--set KEY=VALUE ...] [--report-only]
 
 Same MLP (the paper's, ReLU), T and gamma on both sides; everything else at each side's
@@ -42,8 +42,8 @@ ROOT = Path(__file__).resolve().parents[1]
 BENCH_VENV = ROOT / ".venv-bench"
 SB3 = ["torch==2.13.0", "sb3-contrib==2.9.2", "gymnasium[mujoco]"]
 OURS = ("admm", "fednpg-cg")
-# LEARNER+VARIANT: one of ours with settings on top, e.g. admm+obsnorm
-VARIANTS = {"obsnorm": ["obs_norm=true"]}
+# LEARNER+VARIANT: one of ours with settings on top, e.g. admm+rawobs (no observation normalisation)
+VARIANTS = {"rawobs": ["obs_norm=false"]}
 DELTA = 0.01
 
 

@@ -87,7 +87,7 @@ def run(d: int, n: int, rounds: int, record: bool, out: Path) -> dict:
 
     out.mkdir(parents=True, exist_ok=True)
     ck = checkpoint.path_for(out / "checkpoints", 0)
-    checkpoint.save(ck, FedServer.fresh(ServerConfig(), list(range(n)), np.zeros(d)).state, {"algo": "admm"})
+    checkpoint.save(ck, FedServer.fresh(ServerConfig(obs_norm=False), list(range(n)), np.zeros(d)).state, {"algo": "admm"})
     params = write_params(out / "server.yaml", {
         "run_dir": str(out), "checkpoint": str(ck), "agents": list(range(n)), "iterations": rounds,
         "round_timeout_s": 120.0, "keep_checkpoints": 1, "extra_subscribers": int(record)})

@@ -48,17 +48,16 @@ def fake_reply(algo: str, b: Envelope, agent: int, rng: np.random.Generator, h: 
         s, c = b.rows[0], probe @ h @ probe
         return make("lsgain", algo, rnd, [s * c - 0.25 * s * s * c, 0.5 * s * s * c], agent=agent)
     g = rng.standard_normal(d)
+    batch = {"eps": 1, "ret": "1.0", "steps": 10}
+    if b.moments is not None:  # the moments of 10 made-up observations
+        batch["stats"] = Moments.of(rng.standard_normal((10, b.moments.mean.size)) + agent).vector()
     if algo == "admm":
-        stats = None
-        if b.moments is not None:  # the moments of 10 made-up observations
-            stats = Moments.of(rng.standard_normal((10, b.moments.mean.size)) + agent).vector()
-        return make("update", algo, rnd, [np.linalg.solve(h, g), g], agent=agent, eps=1, ret="1.0", steps=10,
-                    stats=stats)
+        return make("update", algo, rnd, [np.linalg.solve(h, g), g], agent=agent, **batch)
     if algo == "fednpg":
-        return make("hessian", algo, rnd, [g[None, :], h], agent=agent)
+        return make("hessian", algo, rnd, [g[None, :], h], agent=agent, **batch)
     if algo == "fednpg-cg":
-        return make("grad", algo, rnd, g, agent=agent)
-    return make("delta", algo, rnd, 0.01 * g, agent=agent)
+        return make("grad", algo, rnd, g, agent=agent, **batch)
+    return make("delta", algo, rnd, 0.01 * g, agent=agent, **batch)
 
 
 def synthetic_run(out: Path, algo: str = "admm", rounds: int = 3, agents: int = 3, d: int = 8,

@@ -21,6 +21,13 @@ def run_replay(log):
     return replay(log, cfg, agents, verifier=load_verifier(log, None))
 
 
+def _relabel(env, stats, rows=None):
+    """``env`` with other stats (and rows), its label's crc and stats= made to fit them."""
+    extra = {k: v for k, v in env.extra.items() if k not in ("stats", "crc")}
+    return cdr(make(env.kind, env.algo, env.round, list(env.rows) if rows is None else rows, agent=env.agent,
+                    stats=stats, **extra))
+
+
 def updates(msgs, rnd=None, agent=None):
     """Indices of the agent messages of a round (and agent) in a message list."""
     out = []
@@ -87,8 +94,7 @@ def test_altered_payload_fails_at_that_round(tmp_path):
     def edit(msgs):
         i = updates(msgs, rnd=2, agent=1)[0]
         env = from_cdr(msgs[i][-1])
-        msgs[i] = (*msgs[i][:-1], cdr(make("update", "admm", 2, [env.rows[0] * 1.5, env.rows[1]], agent=1,
-                                           **env.extra)))
+        msgs[i] = (*msgs[i][:-1], _relabel(env, env.stats, [env.rows[0] * 1.5, env.rows[1]]))
         return msgs
 
     report = run_replay(tamper(tmp_path, log, edit))
@@ -139,7 +145,8 @@ def test_injected_duplicate_is_named(tmp_path, where):
 
     def edit(msgs):
         i = updates(msgs, rnd=2, agent=2)[0]
-        fake = cdr(make("update", "admm", 2, [np.ones(D), np.ones(D)], agent=2))
+        real = from_cdr(msgs[i][-1])
+        fake = _relabel(real, real.stats, [np.ones(D), np.ones(D)])
         msgs.insert(i + (where == "after"), (*msgs[i][:-1], fake))
         return msgs
 
@@ -230,11 +237,6 @@ def test_a_curvature_reply_after_the_trial_is_a_note_not_a_divergence(tmp_path):
     assert any(p.agent == 0 and "after the server's trial" in p.detail for p in notes), summary(report)
     assert not [p for p in report.problems if p.what in ("divergence", "injected") and p.round == 2 and
                 "trial" in p.detail], summary(report)
-
-
-def _relabel(env, stats):
-    extra = {k: v for k, v in env.extra.items() if k not in ("stats", "crc")}
-    return cdr(make(env.kind, env.algo, env.round, list(env.rows), agent=env.agent, stats=stats, **extra))
 
 
 def test_observation_moments_are_replayed_and_audited(tmp_path):

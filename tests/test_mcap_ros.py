@@ -38,11 +38,11 @@ def recorded(tmp_path_factory):
 
 
 def test_audit_counts_2d_per_agent_per_round(recorded):
-    """Per agent per round: the update (2d), then the line search's curvature (1) and its
-    10 trial gains and KLs (20): three messages."""
+    """Per agent per round: the update (2d, and the batch's observation moments: 1 + 2 x 8),
+    then the line search's curvature (1) and its 10 trial gains and KLs (20): three messages."""
     a = audit(recorded)
     d = 4868  # Swimmer-v4, 64x64 policy
-    per_round = 2 * d + 1 + 20
+    per_round = 2 * d + 17 + 1 + 20
     assert (a.algo, a.d, a.truncated) == ("admm", d, [])
     assert sorted(a.rounds) == [1, 2, 3, 4, 5, 6] and a.rounds[6].done and not a.rounds[6].agents
     for k in range(1, 6):
@@ -92,7 +92,9 @@ def _deleted(msgs):
 
 def _injected(msgs):
     i = _index(msgs, 3, 1)
-    fake = cdr(make("update", "admm", 3, [np.full(4868, 1e-3), np.full(4868, 1e-3)], agent=1))
+    real = from_cdr(msgs[i][-1])
+    fake = cdr(make("update", "admm", 3, [np.full(4868, 1e-3), np.full(4868, 1e-3)], agent=1,
+                    steps=real.extra["steps"], stats=real.stats))
     return msgs[:i] + [("/rogue/fednpg/agent_1/update", *msgs[i][1:-1], fake)] + msgs[i:]
 
 

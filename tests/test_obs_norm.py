@@ -88,13 +88,13 @@ def test_server_rejects_a_reply_without_its_batchs_moments(case):
 
 
 def test_server_without_obs_norm_rejects_a_stats_block():
-    srv = FedServer.fresh(ServerConfig(algo="admm", step="paper"), [0], np.zeros(D))
+    srv = FedServer.fresh(ServerConfig(algo="admm", step="paper", obs_norm=False), [0], np.zeros(D))
     assert srv.open_round().stats.size == 0
     assert srv.offer(update(0, 1, moments().vector())).startswith("wrong size")
 
 
 def test_obs_norm_needs_moments_in_the_state(tmp_path):
-    plain = FedServer.fresh(ServerConfig(algo="admm"), [0], np.zeros(D)).state
+    plain = FedServer.fresh(ServerConfig(algo="admm", obs_norm=False), [0], np.zeros(D)).state
     with pytest.raises(ConfigError, match="observation moments"):
         FedServer(ServerConfig(algo="admm", obs_norm=True), [0], plain)
 
@@ -108,7 +108,8 @@ def test_checkpoint_keeps_the_merged_moments(tmp_path):
     path = checkpoint.save(tmp_path / "c.npz", srv.state, {})
     back, _ = checkpoint.load(path)
     np.testing.assert_array_equal(back.obs.vector(), srv.state.obs.vector())
-    plain = checkpoint.save(tmp_path / "p.npz", FedServer.fresh(ServerConfig(), [0], np.zeros(D)).state, {})
+    plain = checkpoint.save(tmp_path / "p.npz", FedServer.fresh(ServerConfig(obs_norm=False), [0], np.zeros(D)).state,
+                            {})
     assert checkpoint.load(plain)[0].obs is None
 
 

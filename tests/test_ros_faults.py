@@ -22,6 +22,7 @@ from fednpg_server_node import checkpoint  # noqa: E402
 from msgs_adapter import qos  # noqa: E402
 from msgs_adapter.codec import from_msg, to_msg  # noqa: E402
 from msgs_adapter.envelope import make  # noqa: E402
+from msgs_adapter.moments import Moments  # noqa: E402
 from msgs_adapter.signing import Signer  # noqa: E402
 
 ROGUE_TOPIC = "/rogue/fednpg/agent_1/update"
@@ -81,9 +82,11 @@ def test_rogue_messages_are_rejected_counted_and_left_out(tmp_path):
         for msg in bad_messages(1, d, agent1.sign).values():
             pub.publish(msg)
         mine = np.linspace(-1e-3, 1e-3, d)
-        pub.publish(to_msg(agent1.sign(make("update", "admm", 1, [mine, mine], agent=1, eps=0, steps=300))))
+        seen_obs = Moments.of(np.random.default_rng(1).standard_normal((300, env.moments.mean.size))).vector()
+        pub.publish(to_msg(agent1.sign(make("update", "admm", 1, [mine, mine], agent=1, eps=0, steps=300,
+                                            stats=seen_obs))))
         pub.publish(to_msg(agent1.sign(make("update", "admm", 1, [1e6 * mine, mine], agent=1, eps=0,
-                                            steps=300))))  # duplicate
+                                            steps=300, stats=seen_obs))))  # duplicate
         # the server's next broadcast, one round ahead, theta + 0.5 and done=1: unsigned, then
         # signed with the robot's own key; the agents must neither run it nor stop
         fake = make("global", "admm", 2, [env.rows[0] + 0.5, env.rows[1]], agents="0,1", done=1)

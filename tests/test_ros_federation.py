@@ -23,8 +23,8 @@ def thetas(run_dir, rounds):
     return [checkpoint.load(checkpoint.path_for(run_dir / "checkpoints", k))[0] for k in rounds]
 
 
-@pytest.mark.parametrize("overrides", [{}, {"agents": 4, "fraction": 0.5, "iterations": 4, "obs_norm": True}],
-                         ids=["all-agents", "agent-selection+obs-norm"])
+@pytest.mark.parametrize("overrides", [{}, {"agents": 4, "fraction": 0.5, "iterations": 4, "obs_norm": False}],
+                         ids=["all-agents", "agent-selection+raw-observations"])
 def test_ros_run_is_bit_identical_to_simulator(tmp_path, overrides):
     """Same seed and config: the ROS federation's theta after every round == the simulator's.
 

@@ -16,8 +16,10 @@ D = 6
 
 
 def server(algo="admm", agents=(0, 1, 2), **kw) -> tuple[FedServer, list[str]]:
-    """Algorithm 1's step unless a test asks for the line search (tested on its own below)."""
+    """Algorithm 1's step unless a test asks for the line search (tested on its own below),
+    and raw observations."""
     kw.setdefault("step", "paper")
+    kw.setdefault("obs_norm", False)  # the moments block has its own tests (test_obs_norm.py)
     log: list[str] = []
     srv = FedServer.fresh(ServerConfig(algo=algo, **kw), list(agents), np.zeros(D), log=log.append)
     return srv, log
@@ -155,7 +157,8 @@ def test_checkpoint_restores_exactly(tmp_path):
     path = checkpoint.save(tmp_path / "c.npz", srv.state, {"algo": "admm"})
     state, meta = checkpoint.load(path)
     assert meta == {"algo": "admm"} and state.round == 1
-    twin = FedServer(ServerConfig(algo="admm", fraction=0.5, seed=11, step="paper"), list(range(6)), state)
+    twin = FedServer(ServerConfig(algo="admm", fraction=0.5, seed=11, step="paper", obs_norm=False), list(range(6)),
+                     state)
     assert np.array_equal(twin.state.theta, srv.state.theta) and np.array_equal(twin.state.y, srv.state.y)
     assert state.used == srv.state.used and sorted(state.y_agents) == sorted(srv.state.y_agents)
     rng_state = rng.bit_generator.state
@@ -222,7 +225,7 @@ def test_run_log_resumes_metrics_and_keeps_newest_checkpoints(tmp_path):
     rec.close()
     assert sorted(p.name for p in (tmp_path / "checkpoints").iterdir()) == ["round_000002.npz", "round_000003.npz"]
     state, _ = checkpoint.load(checkpoint.latest(tmp_path / "checkpoints"))
-    resumed = FedServer(ServerConfig(algo="admm", step="paper"), [0, 1, 2], state)
+    resumed = FedServer(ServerConfig(algo="admm", step="paper", obs_norm=False), [0, 1, 2], state)
     rec = RunRecorder(tmp_path, keep_checkpoints=2, meta={"algo": "admm"}, append=True)
     row = play(rec, resumed)
     rec.close()

@@ -20,6 +20,7 @@ def rows(run):
 # what every NPG agent adds per round under the default line search: y^T H y, then a gain and
 # a KL for each of the 10 step lengths
 LINE_SEARCH_BYTES = 8 * (1 + 2 * 10)
+OBS_BYTES = 8 * (1 + 2 * 8)  # each first reply's observation moments: count, mean, M2 of Swimmer's 8 dims
 SMALL = {"env": "Swimmer-v4", "agents": 2, "iterations": 2, "steps": 300, "hidden": [16, 16],
          "keep_checkpoints": 0}
 
@@ -44,7 +45,7 @@ def test_run_directory_contents(tmp_path):
     metrics = rows(run)
     assert [r["round"] for r in metrics] == ["1", "2", "3"]
     d = 8 * 8 + 8 + 8 * 8 + 8 + 8 * 2 + 2 + 2
-    assert all(int(r["uplink_bytes_per_agent"]) == 2 * d * 8 + LINE_SEARCH_BYTES for r in metrics)
+    assert all(int(r["uplink_bytes_per_agent"]) == 2 * d * 8 + LINE_SEARCH_BYTES + OBS_BYTES for r in metrics)
     assert sorted(p.name for p in (run / "checkpoints").iterdir()) == ["resume", "round_000002.npz",
                                                                        "round_000003.npz"]
     assert sorted(p.name for p in (run / "checkpoints" / "resume").iterdir()) == ["round_000003"]
@@ -52,9 +53,10 @@ def test_run_directory_contents(tmp_path):
     assert (run / "plots" / "rewards.png").stat().st_size > 1000
 
 
-@pytest.mark.parametrize("algo,per_agent", [("fednpg-cg", lambda d, it: (1 + it) * d * 8 + LINE_SEARCH_BYTES),
-                                            ("fedppo", lambda d, it: d * 8),
-                                            ("fednpg", lambda d, it: (d + d * d) * 8 + LINE_SEARCH_BYTES)])
+@pytest.mark.parametrize("algo,per_agent", [
+    ("fednpg-cg", lambda d, it: (1 + it) * d * 8 + LINE_SEARCH_BYTES + OBS_BYTES),
+    ("fedppo", lambda d, it: d * 8 + OBS_BYTES),
+    ("fednpg", lambda d, it: (d + d * d) * 8 + LINE_SEARCH_BYTES + OBS_BYTES)])
 def test_baselines_run_and_count_their_bytes(tmp_path, algo, per_agent):
     res = simulate(from_dict({**SMALL, "algo": algo, "cg_iters": 4}), tmp_path / algo, progress=False)
     d = 8 * 16 + 16 + 16 * 16 + 16 + 16 * 2 + 2 + 2
@@ -167,13 +169,13 @@ def test_observation_normalisation_merges_every_batch_and_costs_o_obs_dim(tmp_pa
     agent normalises with them from round 2 on (so the run changes), and the uplink grows by
     exactly one moments block (1 + 2 x 8 floats for Swimmer's 8 observation dims)."""
     cfg = {**SMALL, "iterations": 3, "algo": algo, "cg_iters": 4}
-    plain = simulate(from_dict(cfg), tmp_path / "plain", progress=False)
-    normed = simulate(from_dict({**cfg, "obs_norm": True}), tmp_path / "normed", progress=False)
+    plain = simulate(from_dict({**cfg, "obs_norm": False}), tmp_path / "plain", progress=False)
+    normed = simulate(from_dict(cfg), tmp_path / "normed", progress=False)  # the default
     st = checkpoint.load(checkpoint.path_for(tmp_path / "normed" / "checkpoints", 3))[0]
     assert st.obs.count == 3 * 2 * 300 and st.obs.mean.shape == (8,)
     assert np.array_equal(plain[0].theta, normed[0].theta)    # round 1 samples raw observations
     assert not np.array_equal(plain[-1].theta, normed[-1].theta)
     for p, n in zip(plain, normed):
         if p.cg_iterations == n.cg_iterations:
-            assert {a: b - 8 * 17 for a, b in n.uplink_bytes.items()} == p.uplink_bytes
+            assert {a: b - OBS_BYTES for a, b in n.uplink_bytes.items()} == p.uplink_bytes
     assert checkpoint.load(checkpoint.path_for(tmp_path / "plain" / "checkpoints", 3))[0].obs is None

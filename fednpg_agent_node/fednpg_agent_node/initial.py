@@ -29,7 +29,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--agents", type=int, default=4)
     p.add_argument("--algo", default="admm")
-    p.add_argument("--obs-norm", action="store_true", help="federated observation normalisation")
+    p.add_argument("--obs-norm", action=argparse.BooleanOptionalAction, default=True,
+                   help="federated observation normalisation (default on)")
     a = p.parse_args(argv)
     try:
         hidden = tuple(int(x) for x in a.hidden.split(","))

@@ -18,7 +18,7 @@ class ServerConfig:
     ls_kl_factor: float = 1.5  # line search: accept KL <= ls_kl_factor x delta
     fraction: float = 1.0     # share of agents selected per round
     min_agents: int = 1       # quorum: fewer answers by the deadline -> re-broadcast
-    obs_norm: bool = False    # federated observation normalisation: merge the agents' moments, broadcast them
+    obs_norm: bool = True     # federated observation normalisation: merge the agents' moments, broadcast them
     cg_iters: int = 10        # fednpg-cg: CG iterations, each one O(d) round trip
     cg_tol: float = 1e-10
     seed: int = 0

@@ -19,7 +19,7 @@ from fednpg_server_node.config import ServerConfig
 from msgs_adapter.signing import init_keys
 
 ARGS = {"env": "Swimmer-v4", "agents": "4", "algo": "admm", "iterations": "10", "seed": "0",
-        "run_dir": "runs/launch", "round_timeout_s": "300.0", "obs_norm": "false"}
+        "run_dir": "runs/launch", "round_timeout_s": "300.0", "obs_norm": "true"}
 
 
 def _nodes(context):
