@@ -94,10 +94,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 def cmd_run(args: argparse.Namespace) -> int:
     from .launch import LaunchOptions, run
-    cfg = resolve(args)
+    cfg = resumed(args) if args.resume else resolve(args)
     opts = LaunchOptions(round_timeout_s=args.round_timeout, record=args.record, namespaces=args.namespaces,
                          domain_id=args.domain_id)
-    code = run(cfg, args.out, opts, progress=not args.quiet)
+    code = run(cfg, args.out, opts, progress=not args.quiet, resume=args.resume)
     print(f"{'done' if code == 0 else 'failed'}: run directory {args.out} (logs in {args.out}/logs)")
     return code
 
@@ -159,6 +159,8 @@ def parser() -> argparse.ArgumentParser:
     r.add_argument("--namespaces", action="store_true", help="put agent i under /robot_i")
     r.add_argument("--round-timeout", type=float, default=300.0, help="seconds before a round closes without stragglers")
     r.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID (default: a random private one)")
+    r.add_argument("--resume", action="store_true",
+                   help="continue the stopped federation in --out: server and agents from their last state")
     r.set_defaults(func=cmd_run)
     pl = sub.add_parser("plot", help="PNG reward and communication curves of runs")
     pl.add_argument("runs", nargs="+", help="run directories (runs sharing a config are one curve)")

@@ -28,7 +28,7 @@ from msgs_adapter.dds_env import apply_large_message_profile
 from msgs_adapter.signing import init_keys
 
 from .config import SERVER_KEYS, RunConfig
-from .runs import write_config
+from .runs import rounds_done, write_config
 from .simulate import checkpoint_meta
 
 
@@ -62,10 +62,12 @@ def node_params(cfg: RunConfig, out: Path, opts: LaunchOptions) -> tuple[dict, l
     server.update(algo=cfg.algo, seed=cfg.seed, run_dir=str(out.resolve()), iterations=cfg.iterations,
                   agents=list(range(cfg.agents)), keep_checkpoints=cfg.keep_checkpoints,
                   round_timeout_s=float(opts.round_timeout_s), start_timeout_s=float(opts.start_timeout_s),
-                  extra_subscribers=int(opts.record), keys_dir=str(keys_dir(out)),
-                  checkpoint=str(checkpoint.path_for(out.resolve() / "checkpoints", 0)))
+                  extra_subscribers=int(opts.record), keys_dir=str(keys_dir(out)))
+    # no 'checkpoint': the server takes the newest in run_dir/checkpoints, so a restart (by hand
+    # from params/server.yaml, or fednpg run --resume) continues instead of starting at round 0
     agent = {k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(cfg.agent).items()}
-    agents = [{**agent, "agent_id": i, "seed": cfg.seed, "keys_dir": str(keys_dir(out))} for i in range(cfg.agents)]
+    agents = [{**agent, "agent_id": i, "seed": cfg.seed, "keys_dir": str(keys_dir(out)),
+               "state_dir": str(out.resolve() / "agents")} for i in range(cfg.agents)]
     return server, agents
 
 
@@ -82,7 +84,7 @@ class Federation:
         cmd = [sys.executable, *([module] if module.endswith(".py") else ["-m", module]), *(args or [])]
         if params is not None:
             cmd += ["--ros-args", "--params-file", str(params)]
-        log = open(self.out / "logs" / f"{name}.log", "w")
+        log = open(self.out / "logs" / f"{name}.log", "a")  # a resumed run adds to its logs
         self.procs[name] = subprocess.Popen(cmd, env=self.env, stdout=log, stderr=subprocess.STDOUT,
                                             stdin=subprocess.DEVNULL, start_new_session=True,
                                             preexec_fn=functools.partial(_die_with_parent, os.getpid()))
@@ -179,27 +181,35 @@ def prepare(cfg: RunConfig, out: Path) -> None:
                              cfg.server, list(range(cfg.agents)), checkpoint_meta(cfg))
 
 
-def run(cfg: RunConfig, out: str | Path, opts: LaunchOptions | None = None, progress: bool = True) -> int:
-    """Start the federation, show progress from metrics.csv, tear down; exit status of the server."""
+def run(cfg: RunConfig, out: str | Path, opts: LaunchOptions | None = None, progress: bool = True,
+        resume: bool = False) -> int:
+    """Start the federation, show progress from metrics.csv, tear down; exit status of the server.
+
+    ``resume``: continue the stopped federation in ``out``: the server from its newest
+    checkpoint (its metrics.csv kept up to that round), every agent from the state it saved
+    after its last reply before the round the server reopens (``agents/``), with the run's keys.
+    """
     opts, out = opts or LaunchOptions(), Path(out)
-    prepare(cfg, out)
+    if not resume:
+        prepare(cfg, out)
     env = {**ros_env(opts.domain_id), **opts.extra_env}
     server_p, agents_p = node_params(cfg, out, opts)
     params = out / "params"
     params.mkdir(exist_ok=True)
     fed = Federation(out, env)
-    bar = Progress(cfg.iterations) if progress else None
+    start = rounds_done(out) if resume else 0
+    bar = Progress(cfg.iterations, start=start) if progress else None
     code = 1
     previous = _stop_on_signals()
     try:
         if opts.record:
-            fed.start("recorder", "msgs_adapter.recorder", args=["--out", str(out / "traffic.mcap")])
+            fed.start("recorder", "msgs_adapter.recorder", args=["--out", str(recording(out, resume))])
         fed.start("server", "fednpg_server_node.node", write_params(params / "server.yaml", server_p))
         for p in agents_p:
             ns = ["--ros-args", "-r", f"__ns:=/robot_{p['agent_id']}"] if opts.namespaces else []
             fed.start(f"agent_{p['agent_id']}", "fednpg_agent_node.node",
                       write_params(params / f"agent_{p['agent_id']}.yaml", p), ns)
-        code = _monitor(fed, out / "metrics.csv", bar)
+        code = _monitor(fed, out / "metrics.csv", bar, start)
     except KeyboardInterrupt:
         print("fednpg run: interrupted, stopping every node", file=sys.stderr)
         code = 130
@@ -216,6 +226,16 @@ def run(cfg: RunConfig, out: str | Path, opts: LaunchOptions | None = None, prog
     return code
 
 
+def recording(out: Path, resume: bool) -> Path:
+    """traffic.mcap, or after a resume the next free traffic.resumeK.mcap (earlier logs are kept)."""
+    if not resume:
+        return out / "traffic.mcap"
+    k = 1
+    while (out / f"traffic.resume{k}.mcap").exists():
+        k += 1
+    return out / f"traffic.resume{k}.mcap"
+
+
 def _interrupt(signum: int, _frame: object) -> None:
     raise KeyboardInterrupt(signal.Signals(signum).name)
 
@@ -227,8 +247,7 @@ def _stop_on_signals() -> dict[int, object]:
     return {sig: signal.signal(sig, _interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
 
 
-def _monitor(fed: Federation, metrics: Path, bar: Progress | None) -> int:
-    shown = 0
+def _monitor(fed: Federation, metrics: Path, bar: Progress | None, shown: int = 0) -> int:
     reported_dead: set[str] = set()
     while True:
         server_code = fed.procs["server"].poll()

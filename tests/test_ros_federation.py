@@ -11,6 +11,7 @@ import pytest
 
 from rosutil import fresh_domain, metrics_rows, our_processes, wait_for  # noqa: I001  (skips without rclpy)
 
+from fednpg import cli
 from fednpg.config import from_dict
 from fednpg.launch import Federation, LaunchOptions, node_params, prepare, ros_env, run, shm_in_use, write_params
 from fednpg.simulate import simulate
@@ -133,3 +134,36 @@ def test_bad_parameter_is_one_line_error(tmp_path):
     assert res.returncode == 2 and "no checkpoint" in res.stderr and "Traceback" not in res.stderr
 
 
+
+
+def test_a_killed_federation_resumes_bit_for_bit(tmp_path):
+    """The launcher SIGKILLed mid-run (its nodes die with it), then ``fednpg run --resume``:
+    the server continues from its newest checkpoint without losing a metrics row, every agent
+    from the state it saved after its last reply before that round, and the run ends with the
+    uninterrupted simulator's theta sequence and metrics, bit for bit."""
+    cfg = from_dict({**SWIMMER_3, "iterations": 30})
+    out = tmp_path / "ros"
+    args = ["--agents", "3", "--iterations", "30", "--steps", str(cfg.agent.steps), "--hidden",
+            ",".join(map(str, cfg.agent.hidden)), "--seed", str(cfg.seed), "--set", "keep_checkpoints=0",
+            "--out", str(out), "--domain-id", str(fresh_domain()), "--quiet"]
+    proc = subprocess.Popen([sys.executable, "-m", "fednpg.cli", "run", *args], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    try:
+        wait_for(lambda: len(metrics_rows(out)) >= 4, 120, "round 4")
+        proc.kill()
+        proc.wait()
+        wait_for(lambda: not our_processes(out), 30, "the nodes to die with their launcher")
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    stopped_at = len(metrics_rows(out))
+    assert 4 <= stopped_at < 30
+    assert cli.main(["run", "--resume", "--out", str(out), "--domain-id", str(fresh_domain()), "--quiet"]) == 0
+    simulate(from_dict({**SWIMMER_3, "iterations": 30, "keep_checkpoints": 0}), tmp_path / "sim", progress=False)
+    rounds = list(range(1, 31))
+    for ros, sim in zip(thetas(out, rounds), thetas(tmp_path / "sim", rounds), strict=True):
+        assert np.array_equal(ros.theta, sim.theta) and np.array_equal(ros.y, sim.y)
+    strip = lambda rows: [{k: v for k, v in r.items() if k != "wall_time_s"} for r in rows]  # noqa: E731
+    assert strip(metrics_rows(out)) == strip(metrics_rows(tmp_path / "sim"))
+    logs = {p.name: p.read_text() for p in (out / "logs").iterdir()}
+    assert all("restored its state after round" in logs[f"agent_{i}.log"] for i in range(3))

@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import sys
+from pathlib import Path
 
 from msgs_adapter.dds_env import apply_large_message_profile
 
@@ -27,6 +28,7 @@ from msgs_adapter.signing import SERVER, principal  # noqa: E402
 
 from .agent import FedAgent, limit_threads  # noqa: E402
 from .config import AgentConfig, task_defaults  # noqa: E402
+from .state_io import StateError, StateRing  # noqa: E402
 
 
 class AgentNode(Node):
@@ -38,6 +40,7 @@ class AgentNode(Node):
         self.declare_parameter("global_topic", qos.GLOBAL_TOPIC)
         self.declare_parameter("keys_dir", "")
         self.declare_parameter("allow_unsigned", False)
+        self.declare_parameter("state_dir", "")
         agent_id = self.get_parameter("agent_id").value
         seed = self.get_parameter("seed").value
         if agent_id < 0 or seed < 0:
@@ -45,6 +48,9 @@ class AgentNode(Node):
         self.agent = FedAgent(agent_id, self._config(), seed, log=self.get_logger().warning)
         self.signer, self.verifier = keys(self, principal(agent_id), [SERVER])
         self.throttled = Throttled(self)
+        state_dir = self.get_parameter("state_dir").value
+        self.ring = StateRing(Path(state_dir) / f"agent_{agent_id}") if state_dir else None
+        self.restored = self.ring is None  # with a ring: restore (or not) at the first broadcast
         self.pub = self.create_publisher(Float64MultiArray, qos.update_topic(agent_id), qos.large_vectors())
         self.metrics = self.create_publisher(String, qos.metrics_topic(agent_id), qos.metrics())
         self.register = self.create_publisher(String, qos.REGISTER_TOPIC, qos.registration())
@@ -70,6 +76,20 @@ class AgentNode(Node):
             values[name] = self.get_parameter(name).value
         return AgentConfig(**values)
 
+    def _restore(self, rnd: int) -> None:
+        """Continue from the state saved after this agent's last reply before round ``rnd``."""
+        self.restored = True
+        try:
+            saved = self.ring.before(rnd)
+            if saved is None:
+                return
+            self.agent.restore(saved[1])
+        except StateError as err:
+            self.get_logger().error(f"cannot restore this agent's state, starting afresh: {err}")
+            return
+        self.get_logger().info(f"agent {self.agent.id}: restored its state after round {saved[0]} "
+                               f"({self.ring.dir}); the broadcast is of round {rnd}")
+
     def close(self) -> None:
         self.pub.wait_for_all_acked(rclpy.duration.Duration(seconds=10))
 
@@ -85,6 +105,8 @@ class AgentNode(Node):
                 self.get_logger().info(f"server finished after round {env.round - 1}: shutting down")
                 self.done = True
                 return
+            if not self.restored:
+                self._restore(env.round)
             reply = self.agent.handle(env)
         except EnvelopeError as err:
             self.get_logger().warning(f"ignored broadcast: {err}")
@@ -92,6 +114,8 @@ class AgentNode(Node):
         if reply is None:
             return
         self.pub.publish(to_msg(self.signer.sign(reply) if self.signer else reply))
+        if self.ring is not None:  # after the reply is out: durability never delays the round
+            self.ring.save(reply.round, self.agent.state())
         rep = self.agent.report
         if rep is not None and rep.round == env.round and env.kind == "global":
             self.metrics.publish(String(data=json.dumps({

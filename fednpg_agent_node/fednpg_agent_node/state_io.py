@@ -9,13 +9,14 @@ MjData inside it (``rollout.Sampler.state``): load only checkpoints you wrote.
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-META = "__json__"
+from fednpg_server_node.checkpoint import atomic_savez
+
+META = "info"  # the JSON member (checkpoint.atomic_savez)
 
 
 class StateError(ValueError):
@@ -40,18 +41,10 @@ def _set(tree: dict, path: str, value: Any) -> None:
 
 
 def save(path: str | Path, state: dict[str, Any]) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     arrays: dict[str, np.ndarray] = {}
     meta: dict[str, Any] = {}
     _flatten(state, "", arrays, meta)
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        np.savez(f, **arrays, **{META: np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)})
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-    return path
+    return atomic_savez(path, arrays, meta)
 
 
 def load(path: str | Path) -> dict[str, Any]:
@@ -66,3 +59,23 @@ def load(path: str | Path) -> dict[str, Any]:
     except (OSError, KeyError, ValueError, TypeError) as err:
         raise StateError(f"cannot read agent state {path}: {err!r}") from None
     return tree
+
+
+class StateRing:
+    """A ROS agent's state after its latest reply of each round (``round_K.npz``), newest few
+    kept: a restarted agent continues from the newest round before the broadcast it next
+    hears, which is the server's own resume point whether it crashed too or not."""
+
+    def __init__(self, directory: str | Path, keep: int = 3):
+        self.dir, self.keep = Path(directory), keep
+
+    def save(self, rnd: int, state: dict[str, Any]) -> Path:
+        path = save(self.dir / f"round_{rnd:06d}.npz", state)
+        for old in sorted(self.dir.glob("round_*.npz"))[:-self.keep]:
+            old.unlink(missing_ok=True)
+        return path
+
+    def before(self, rnd: int) -> tuple[int, dict[str, Any]] | None:
+        """The newest saved state of a round before ``rnd``, or None."""
+        found = [p for p in sorted(self.dir.glob("round_*.npz")) if int(p.stem.split("_")[1]) < rnd]
+        return (int(found[-1].stem.split("_")[1]), load(found[-1])) if found else None

@@ -17,23 +17,28 @@ class CheckpointError(ValueError):
     """A checkpoint that cannot be used; the message is one line."""
 
 
-def save(path: str | Path, state: ServerState, meta: dict | None = None) -> Path:
-    """Write ``state`` (and free-form ``meta``) to ``path`` via a temp file and rename."""
+def atomic_savez(path: str | Path, arrays: dict[str, np.ndarray], info: dict) -> Path:
+    """``arrays`` and ``info`` (as JSON, member ``info``) in one .npz, written to a temp file,
+    synced and renamed: a crash leaves the old file or the new one, never half of one."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
-    ids = sorted(state.y_agents)
-    info = {"round": state.round, "rng_state": state.rng_state, "rejected": dict(state.rejected),
-            "used": state.used, "y_agent_ids": ids, "meta": meta or {}}
-    y_agents = np.array([state.y_agents[a] for a in ids]).reshape(len(ids), state.theta.size)
     with open(tmp, "wb") as f:
-        obs = state.obs.vector() if state.obs is not None else np.zeros(0)
-        np.savez(f, theta=state.theta, y=state.y, y_agents=y_agents, obs=obs,
-                 info=np.frombuffer(json.dumps(info).encode(), dtype=np.uint8))
+        np.savez(f, **arrays, info=np.frombuffer(json.dumps(info).encode(), dtype=np.uint8))
         f.flush()
         os.fsync(f.fileno())
     os.replace(tmp, path)
     return path
+
+
+def save(path: str | Path, state: ServerState, meta: dict | None = None) -> Path:
+    """Write ``state`` (and free-form ``meta``) to ``path`` atomically."""
+    ids = sorted(state.y_agents)
+    info = {"round": state.round, "rng_state": state.rng_state, "rejected": dict(state.rejected),
+            "used": state.used, "y_agent_ids": ids, "meta": meta or {}}
+    y_agents = np.array([state.y_agents[a] for a in ids]).reshape(len(ids), state.theta.size)
+    obs = state.obs.vector() if state.obs is not None else np.zeros(0)
+    return atomic_savez(path, {"theta": state.theta, "y": state.y, "y_agents": y_agents, "obs": obs}, info)
 
 
 def load(path: str | Path) -> tuple[ServerState, dict]:

@@ -61,7 +61,7 @@ class ServerNode(Node):
         self.server = FedServer(self.cfg, [int(i) for i in ids], state, log=self.get_logger().warning)
         self.signer, self.verifier = keys(self, SERVER, [principal(a) for a in self.server.agent_ids])
         self.recorder = RunRecorder(self.run_dir, p["keep_checkpoints"], {**meta, "agents": self.server.agent_ids},
-                                    append=state.round > 0)
+                                    append=True, upto=state.round)  # a restart keeps the rows it resumes after
         self.progress = Progress(self.iterations, start=state.round)
         self.get_logger().info(f"{self.cfg.algo}: d={self.server.d}, agents {self.server.agent_ids}, "
                                f"from round {state.round} ({ck})")
