@@ -26,6 +26,9 @@ Design choices a user may want to know:
   the broadcast depends on the updates only through their sum.
 - ADMM's y is the mean of the latest y_i of every agent heard from, so a log that starts
   after round 1 is checked from the round by which every agent has been heard.
+- Late replies: the next round's (signed) global names in ``used=`` the agents whose first
+  replies formed the round, so a reply the recorder logged after the server's deadline is a
+  note, not the false divergence it used to be (10% packet loss made one).
 - The line search is replayed too: its probe (y) and trial (the step lengths) broadcasts
   are recomputed from the logged replies, and the accepted step shows in the next
   broadcast's theta, so a server that accepted or rejected a step against the agents'
@@ -125,7 +128,8 @@ class Replayer:
             self.suspects[p.round].append(p)
 
     # ---- one round --------------------------------------------------------------------
-    def replay_round(self, k: int, broadcasts: list[Envelope], updates: list[Upd]) -> None:
+    def replay_round(self, k: int, broadcasts: list[Envelope], updates: list[Upd],
+                     after: Envelope | None = None) -> None:
         globals_k = [b for b in broadcasts if b.kind == "global"]
         if not globals_k:
             if updates:
@@ -160,7 +164,7 @@ class Replayer:
             return
         self.server.open_round()
         self._check_selection(k, first)
-        self._phases(k, broadcasts, updates)
+        self._phases(k, broadcasts, updates, after)
 
     def _check_selection(self, k: int, g: Envelope) -> None:
         assert self.server is not None
@@ -174,22 +178,21 @@ class Replayer:
                                                       f"selection is {self.server.selected}"))
             self.server.selected = named
 
-    def _phases(self, k: int, broadcasts: list[Envelope], updates: list[Upd]) -> None:
+    def _phases(self, k: int, broadcasts: list[Envelope], updates: list[Upd], after: Envelope | None) -> None:
+        """``after``: the next round's global, whose ``used=`` names the first replies that were in time."""
         srv = self.server
         assert srv is not None
         phase: tuple[str, str | None] = (srv.expect_kind, None)
         used: set[int] = set()
         trial = next((b for b in broadcasts if b.kind == "trial"), None)
+        first = True
         while True:
             items = [(i, u) for i, u in enumerate(updates) if (u.kind, _it(u)) == phase]
+            if first and after is not None:
+                items = self._in_time(k, items, after, "used", used)
             if phase[0] == "curv" and trial is not None:  # the trial names whose curvature was in time
-                named = set(trial.extra.get("agents", "").split(","))
-                for i, u in items:
-                    if str(u.agent) not in named:
-                        used.add(i)
-                        self.problem(Problem(k, "note", "curv logged, but after the server's trial (late)",
-                                             u.agent, fatal=False))
-                items = [(i, u) for i, u in items if str(u.agent) in named]
+                items = self._in_time(k, items, trial, "agents", used)
+            first = False
             self._offer(k, items, used)
             for a in srv.missing():
                 self.problem(Problem(k, "missing", f"asked, but no {phase[0]} of it is in the log", a,
@@ -218,6 +221,21 @@ class Replayer:
             if i not in used:
                 self.problem(Problem(k, "injected", f"{u.kind} it={_it(u)} is no phase of this "
                                                     f"{self.cfg.algo} round", u.agent))
+
+    def _in_time(self, k: int, items: list[tuple[int, Upd]], named_by: Envelope, key: str,
+                 used: set[int]) -> list[tuple[int, Upd]]:
+        """The replies the server's later (signed) broadcast names as in time; the others came
+        after it moved on: a note, never a false divergence."""
+        named = set(named_by.extra.get(key, "").split(","))
+        asked = set(self.server.missing())  # an agent not asked at all is injected, not late
+        late = {i for i, u in items if u.agent in asked and str(u.agent) not in named}
+        for i, u in items:
+            if i in late:
+                used.add(i)
+                self.problem(Problem(k, "note", f"{u.kind} logged, but the server's {named_by.kind} of round "
+                                                f"{named_by.round} does not name it in {key}= (it came late)",
+                                     u.agent, fatal=False))
+        return [(i, u) for i, u in items if i not in late]
 
     def _offer(self, k: int, items: list[tuple[int, Upd]], used: set[int]) -> None:
         srv = self.server
@@ -293,7 +311,8 @@ def replay(log: str | Path, cfg: ServerConfig, agent_ids: list[int], atol: float
         for k in sorted(set(pending_b) | set(pending_u)):
             if k > upto:
                 break
-            rp.replay_round(k, pending_b.pop(k, []), pending_u.pop(k, []))
+            after = next((b for b in pending_b.get(k + 1, []) if b.kind == "global"), None)
+            rp.replay_round(k, pending_b.pop(k, []), pending_u.pop(k, []), after)
             rp.report.rounds += rp.closed == k
             done_upto = max(done_upto, k)
 

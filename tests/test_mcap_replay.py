@@ -234,7 +234,7 @@ def test_a_curvature_reply_after_the_trial_is_a_note_not_a_divergence(tmp_path):
 
     report = run_replay(tamper(tmp_path, log, edit))
     notes = [p for p in report.problems if p.what == "note"]
-    assert any(p.agent == 0 and "after the server's trial" in p.detail for p in notes), summary(report)
+    assert any(p.agent == 0 and "trial of round 2 does not name it" in p.detail for p in notes), summary(report)
     assert not [p for p in report.problems if p.what in ("divergence", "injected") and p.round == 2 and
                 "trial" in p.detail], summary(report)
 
@@ -308,3 +308,21 @@ def test_an_unsigned_log_of_a_keyed_fleet_fails(tmp_path):
     init_keys(tmp_path / "r" / "keys", [0, 1, 2])
     report = run_replay(log)
     assert not report.passed and all(p.detail.startswith("unsigned") for p in report.problems if p.fatal)
+
+
+def test_a_first_reply_logged_after_the_deadline_is_a_note_not_a_divergence(tmp_path):
+    """Agent 1's round-2 update reached the recorder after the server had closed the round
+    without it (as under packet loss): the next global's used= says so, and replay passes."""
+    log = synthetic_run(tmp_path / "r", "admm", rounds=3, d=D, drop=frozenset({(2, 1)}))
+
+    def edit(msgs):
+        j = next(j for j, x in enumerate(msgs) if label_of(x[-1]).get("kind") == "global"
+                 and label_of(x[-1])["round"] == "3")
+        template = from_cdr(msgs[updates(msgs, rnd=3, agent=1)[0]][-1])
+        late = make("update", "admm", 2, list(template.rows), agent=1, eps=1, ret="1.0", steps=10,
+                    stats=template.stats)
+        return msgs[:j] + [(msgs[j - 1][0].replace("agent_0", "agent_1"), *msgs[j - 1][1:-1], cdr(late))] + msgs[j:]
+
+    report = run_replay(tamper(tmp_path, log, edit))
+    assert report.passed, summary(report)
+    assert any(p.agent == 1 and p.round == 2 and "does not name it in used=" in p.detail for p in report.problems)

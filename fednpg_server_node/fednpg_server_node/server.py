@@ -151,8 +151,9 @@ class FedServer:
     def closing(self) -> Envelope:
         """The final broadcast (``done=1``): the last theta, y and moments, and the agents stop."""
         obs = self.state.obs.vector() if self.state.obs is not None else None
+        used = {"used": ",".join(map(str, self.state.used))} if self.state.used else {}
         return make("global", self.cfg.algo, self.state.round + 1, [self.state.theta, self.state.y], stats=obs,
-                    agents=",".join(map(str, self.agent_ids)), done=1)
+                    agents=",".join(map(str, self.agent_ids)), done=1, **used)
 
     def _send(self, msg: Envelope) -> Envelope:
         self.broadcast = msg
