@@ -47,6 +47,7 @@ def bad_messages(rnd: int, d: int, sign) -> dict[str, Float64MultiArray]:
         "stale": to_msg(sign(make("update", "admm", rnd - 1, [1e6 * ok, ok], agent=1))),
         "unknown agent, no key": to_msg(sign(make("update", "admm", rnd, [1e6 * ok, ok], agent=9))),
         "in agent 0's name": to_msg(sign(make("update", "admm", rnd, [1e6 * ok, ok], agent=0, eps=0, steps=300))),
+        "too large": to_msg(sign(make("update", "admm", rnd, [np.tile(ok, 50), np.tile(ok, 50)], agent=1))),
     }
 
 
@@ -119,14 +120,16 @@ def test_rogue_messages_are_rejected_counted_and_left_out(tmp_path):
     rejected = dict(checkpoint.load(checkpoint.path_for(out / "checkpoints", 2))[0].rejected)
     # 4 malformed on the wire + 2 registrations; agent 9 has no key; agent 0's registration and
     # update in the robot's hand are forgeries
-    assert rejected == {"malformed": 6, "stale": 1, "unsigned": 2, "forged": 2, "duplicate": 1}, rejected
+    assert rejected == {"malformed": 6, "stale": 1, "unsigned": 2, "forged": 2, "duplicate": 1, "too large": 1}, \
+        rejected
     rows = metrics_rows(out)
     assert rows[0]["participants"] == "2" and rows[1]["participants"] == "1"  # the rogue sits round 2 out
     log = (out / "logs" / "server.log").read_text()
     rejected_lines = [line for line in log.splitlines() if "rejected:" in line]
     # a flood is one line per category per 5 s, and the round's end says how many went unlogged
     firsts = [line for line in rejected_lines if " more " not in line]
-    assert len(firsts) == 5 and any("more 'malformed'" in line for line in rejected_lines), rejected_lines
+    assert len(firsts) == 6 and any("more 'malformed'" in line for line in rejected_lines), rejected_lines
+    assert any("too large: 3,89" in line and "refused unread" in line for line in firsts)
     assert any("claims to be from agent_0, signed by agent_1" in line for line in rejected_lines)
     assert all(len(line) < 400 for line in rejected_lines) and "Traceback" not in log
     assert statuses and statuses[-1]["rejected"].get("malformed") == 6

@@ -179,3 +179,13 @@ def test_observation_normalisation_merges_every_batch_and_costs_o_obs_dim(tmp_pa
         if p.cg_iterations == n.cg_iterations:
             assert {a: b - OBS_BYTES for a, b in n.uplink_bytes.items()} == p.uplink_bytes
     assert checkpoint.load(checkpoint.path_for(tmp_path / "plain" / "checkpoints", 3))[0].obs is None
+
+
+def test_a_runs_config_yaml_is_a_config(tmp_path):
+    """--config runs/X/config.yaml runs X's settings again (flags still override them)."""
+    assert main(["simulate", "--agents", "2", "--iterations", "2", "--steps", "200", "--hidden", "8,8", "--seed", "3",
+                 "--out", str(tmp_path / "a"), "--quiet", "--workers", "1"]) == 0
+    assert main(["simulate", "--config", str(tmp_path / "a" / "config.yaml"), "--iterations", "3",
+                 "--out", str(tmp_path / "b"), "--quiet", "--workers", "1"]) == 0
+    a, b = rows(tmp_path / "a"), rows(tmp_path / "b")
+    assert len(b) == 3 and b[:2] == a

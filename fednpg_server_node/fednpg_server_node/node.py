@@ -7,6 +7,7 @@ resolved name of their update topic, so they may live in any namespace.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import sys
 import time
@@ -26,7 +27,7 @@ from std_msgs.msg import Float64MultiArray, String  # noqa: E402
 
 from msgs_adapter import qos  # noqa: E402
 from msgs_adapter.checks import ConfigError  # noqa: E402
-from msgs_adapter.codec import from_msg, to_msg  # noqa: E402
+from msgs_adapter.codec import from_cdr, to_msg  # noqa: E402
 from msgs_adapter.envelope import EnvelopeError  # noqa: E402
 from msgs_adapter.node_main import guarded, keys, run_node  # noqa: E402
 from msgs_adapter.signing import SERVER, principal  # noqa: E402
@@ -117,13 +118,20 @@ class ServerNode(Node):
             return
         self.registered[agent] = topic
         self.agent_nodes[agent] = str(info.get("node", ""))
-        self.create_subscription(Float64MultiArray, topic, self._on_update, qos.large_vectors())
+        self.create_subscription(Float64MultiArray, topic, functools.partial(self._on_update, topic=topic),
+                                 qos.large_vectors(), raw=True)  # raw: the size cap comes before decoding
         self.get_logger().info(f"agent {agent} registered ({topic}); {len(self.registered)}/{len(self.server.agent_ids)}")
 
     @guarded
-    def _on_update(self, msg: Float64MultiArray) -> None:
+    def _on_update(self, raw: bytes, topic: str = "") -> None:
+        if len(raw) > self.server.max_message_bytes:
+            self.server.reject("too large", f"too large: {len(raw):,} B on {topic}, refused unread; the largest "
+                                            f"{self.cfg.algo} message at d={self.server.d} is "
+                                            f"{self.server.max_message_bytes:,} B")
+            self._publish_status()
+            return
         try:
-            env = from_msg(msg)
+            env = from_cdr(raw)
         except EnvelopeError as err:
             self.server.reject("malformed", f"malformed: {err}")
             self._publish_status()

@@ -18,7 +18,7 @@ from typing import Callable
 import numpy as np
 
 from msgs_adapter.checks import ConfigError
-from msgs_adapter.envelope import Envelope, make
+from msgs_adapter.envelope import Envelope, expected_rows, make
 from msgs_adapter.moments import Moments
 
 from .aggregation import Step
@@ -27,6 +27,7 @@ from .step_rule import STEP_RULES
 from .strategies import SERVER_STRATEGIES, Ask, Direction, Outcome
 
 REJECT_LOG_INTERVAL_S = 5.0
+LABEL_ROOM = 64 * 1024  # CDR header, layout and label of any honest message
 # Label values the server reads from a round's first-phase messages, and how they must parse.
 NUMERIC_EXTRAS: dict[str, type] = {"eps": int, "steps": int, "ret": float, "kl": float, "ev": float, "sat": float}
 
@@ -159,6 +160,12 @@ class FedServer:
         self.broadcast = msg
         self.downlink += msg.payload_bytes
         return msg
+
+    @property
+    def max_message_bytes(self) -> int:
+        """The largest message an honest agent sends: this algorithm's biggest kind, a stats
+        block and room for the label. The node refuses anything larger before decoding it."""
+        return 8 * (expected_rows(self.strategy.uplink_kind, self.d) + 1) * self.d + LABEL_ROOM
 
     @property
     def current_round(self) -> int:

@@ -66,9 +66,9 @@ def guarded(callback: Callable) -> Callable:
     makes it raise is logged in one line (as a bug: the checks should have caught it) and the
     node goes on. Programming errors still show, with their type and message."""
     @functools.wraps(callback)
-    def run(self, *args):
+    def run(self, *args, **kwargs):
         try:
-            return callback(self, *args)
+            return callback(self, *args, **kwargs)
         except Exception as err:  # noqa: BLE001 - the node must outlive any one message
             self.get_logger().error(f"{callback.__name__} failed, message dropped: {type(err).__name__}: {err}")
             return None
