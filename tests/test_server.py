@@ -10,6 +10,7 @@ from fednpg_server_node import checkpoint
 from fednpg_server_node.aggregation import trust_region_step
 from fednpg_server_node.config import ServerConfig
 from fednpg_server_node.server import FedServer, RoundResult
+from msgs_adapter.checks import ConfigError
 from msgs_adapter.envelope import Envelope, make
 
 D = 6
@@ -368,3 +369,28 @@ def test_resuming_into_an_older_metrics_file_keeps_its_rows_under_todays_columns
     rec.close()
     lines = (tmp_path / "metrics.csv").read_text().splitlines()
     assert lines[0] == ",".join(COLUMNS) and lines[1].startswith("1,0.5,30,2.0,") and lines[2].startswith("2,")
+
+
+@pytest.mark.parametrize("screen", [0.0, 3.0])
+def test_the_norm_screen_leaves_out_a_scaled_y_i(screen):
+    """One authenticated agent sends y_i scaled by 1e3: with the screen it is counted and left
+    out of y (the three others' mean), without it it dominates y."""
+    srv, log = server(agents=(0, 1, 2, 3), screen=screen)
+    srv.open_round()
+    rng = np.random.default_rng(5)
+    ys = [rng.standard_normal(D) for _ in range(4)]
+    ys[2] = ys[2] * 1e3
+    for a in range(4):
+        assert srv.offer(update(a, 1, ys[a], np.ones(D))) is None
+    res = srv.close_phase()
+    if screen:
+        assert res.participants == [0, 1, 3] and srv.state.rejected["screened"] == 1
+        assert np.allclose(res.y, np.mean([ys[0], ys[1], ys[3]], axis=0)) and 2 not in srv.state.y_agents
+        assert any(line.startswith("rejected: screened: agent 2 round 1") for line in log)
+    else:
+        assert res.participants == [0, 1, 2, 3] and np.allclose(res.y, np.mean(ys, axis=0))
+
+
+def test_the_screen_setting_is_checked():
+    with pytest.raises(ConfigError, match="screen must be in"):
+        ServerConfig(screen=0.5)

@@ -19,6 +19,8 @@ class ServerConfig:
     fraction: float = 1.0     # share of agents selected per round
     min_agents: int = 1       # quorum: fewer answers by the deadline -> re-broadcast
     obs_norm: bool = True     # federated observation normalisation: merge the agents' moments, broadcast them
+    screen: float = 0.0       # Byzantine norm screen: drop a first reply whose vector (y_i, delta_i, g_i) is
+    #                           longer than this x the round's median (0: off; needs 3+ replies)
     cg_iters: int = 10        # fednpg-cg: CG iterations, each one O(d) round trip
     cg_tol: float = 1e-10
     seed: int = 0
@@ -39,6 +41,8 @@ class ServerConfig:
         positive("min_agents", self.min_agents, integer=True)
         positive("cg_iters", self.cg_iters, integer=True)
         positive("cg_tol", self.cg_tol)
+        if self.screen != 0.0:
+            in_range("screen", self.screen, 1.0, 1e9)
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ConfigError(f"seed must be a non-negative integer, got {self.seed!r}")
 

@@ -262,7 +262,7 @@ class FedServer:
             self.log(f"round {self.current_round}: no answer from agent(s) {self.missing()} "
                      f"({self.expect_kind}), going on without")
         if self.ask is None:
-            self.first = dict(self.received)
+            self.first = self._screened(dict(self.received))
             out: Outcome = self.strategy.first(self.state, self.first)
         elif self.direction is None:  # the strategy's own phases (CG) until it gives a direction
             out = self.strategy.next(self.state, self.received, self.missing())
@@ -279,6 +279,21 @@ class FedServer:
             self.expect_kind, self.expect_it, self.expect_width = out.reply_kind, out.it, out.width
             return self._send(out.msg)
         return self._finish(out)
+
+    def _screened(self, first: dict[int, Envelope]) -> dict[int, Envelope]:
+        """The norm screen (``screen``): an authenticated robot can still be compromised or
+        broken, so a first reply whose vector (its row 0: y_i, delta_i or g_i) is longer than
+        ``screen`` x the round's median is counted, logged and left out, as if it were late."""
+        if not self.cfg.screen or len(first) < 3:
+            return first
+        norms = {a: float(np.linalg.norm(m.rows[0])) for a, m in first.items()}
+        limit = self.cfg.screen * float(np.median(list(norms.values())))
+        for a in sorted(first):
+            if norms[a] > limit:
+                self.reject("screened", f"screened: agent {a} round {first[a].round}: ||{first[a].kind} row 0|| "
+                                        f"{norms[a]:.3g} > {self.cfg.screen:g} x the round's median ({limit:.3g})")
+                del first[a]
+        return first
 
     def _finish(self, step: Step) -> RoundResult:
         self.flush_rejections()
