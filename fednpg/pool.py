@@ -102,6 +102,7 @@ class AgentPool:
             p = ctx.Process(target=_serve, args=(child, cfg, self.ids[w::workers], seed), daemon=True,
                             name=f"fednpg-agents-{w}")
             p.start()
+            child.close()  # the worker's end: so a worker that dies shows as EOF, never a hang
             self._conns.append(parent)
             self._procs.append(p)
         try:

@@ -188,7 +188,7 @@ class Replayer:
         first = True
         while True:
             items = [(i, u) for i, u in enumerate(updates) if (u.kind, _it(u)) == phase]
-            if first and after is not None:
+            if first and after is not None and not self.cfg.screen:  # screened agents are absent from used= too
                 items = self._in_time(k, items, after, "used", used)
             if phase[0] == "curv" and trial is not None:  # the trial names whose curvature was in time
                 items = self._in_time(k, items, trial, "agents", used)

@@ -126,3 +126,15 @@ def test_the_policy_sees_the_frozen_normalised_observations():
     assert (np.abs(seen.obs) == 10.0).any() and (np.abs(seen.obs) < 10.0).any()
     np.testing.assert_array_equal(seen.raw_moments.vector(), raw.raw_moments.vector())
     assert ObsNormalizer.of(Moments.empty((spec.obs_dim,)), 10.0) is None  # round 1: raw observations
+
+
+def test_moments_that_would_poison_the_merge_are_refused():
+    """Finite, honest-looking moments whose merge overflows (a mean of 1e200) would make every
+    later broadcast non-finite, and the server unable to send one: refused at the door."""
+    srv = _server()
+    srv.open_round()
+    poison = np.concatenate([[10.0], np.full(K, 1e200), np.ones(K)])
+    reason = srv.offer(update(0, 1, poison))
+    assert reason is not None and "non-finite" in reason and srv.received == {}
+    with pytest.raises(ValueError, match="finite"):
+        Moments.from_vector(np.array([np.inf, 0.0, 1.0]))

@@ -130,3 +130,21 @@ def test_resume_and_workers_errors_are_one_line(tmp_path, capsys, argv, message)
     assert main(["simulate", *argv, "--out", str(tmp_path / "r"), "--quiet"]) == 2
     err = capsys.readouterr().err.strip()
     assert message in err and len(err.splitlines()) == 1
+
+
+def test_an_agent_answers_a_repeated_broadcast_once_and_refuses_an_old_one():
+    """The server re-sending this round's global (after a probe, or after its own restart) gets
+    the cached reply, not a second local step and dual update; a replayed older global is
+    refused."""
+    from msgs_adapter.envelope import EnvelopeError
+    pool, server = build(from_dict({**SMALL, "iterations": 3}))
+    agent = pool.agents[0]
+    first = server.open_round()
+    run_round(pool, server)
+    second = server.open_round()
+    reply = agent.handle(second)
+    lam = agent.strategy.admm.lam.copy()
+    assert agent.handle(second) is reply and np.array_equal(agent.strategy.admm.lam, lam)
+    with pytest.raises(EnvelopeError, match="old or replayed"):
+        agent.handle(first)
+    assert np.array_equal(agent.strategy.admm.lam, lam) and agent.heard == 2

@@ -120,7 +120,10 @@ def test_rogue_messages_are_rejected_counted_and_left_out(tmp_path):
     rejected = dict(checkpoint.load(checkpoint.path_for(out / "checkpoints", 2))[0].rejected)
     # 4 malformed on the wire + 2 registrations; agent 9 has no key; agent 0's registration and
     # update in the robot's hand are forgeries
-    assert rejected == {"malformed": 6, "stale": 1, "unsigned": 2, "forged": 2, "duplicate": 1, "too large": 1}, \
+    # the second update of agent 1 is a duplicate, or, if agent 0's answer closed the phase
+    # first, one of a phase that is over: rejected either way
+    late = rejected.pop("duplicate", 0) + rejected.pop("wrong phase", 0)
+    assert late == 1 and rejected == {"malformed": 6, "stale": 1, "unsigned": 2, "forged": 2, "too large": 1}, \
         rejected
     rows = metrics_rows(out)
     assert rows[0]["participants"] == "2" and rows[1]["participants"] == "1"  # the rogue sits round 2 out

@@ -9,7 +9,7 @@ import pytest
 
 from fednpg.cli import main
 from msgs_adapter.checks import ConfigError
-from msgs_adapter.envelope import build, make
+from msgs_adapter.envelope import EnvelopeError, build, make
 from msgs_adapter.signing import Signer, Verifier, init_keys
 
 
@@ -92,3 +92,15 @@ def test_missing_or_bad_keys_are_one_line_errors(tmp_path):
     init_keys(tmp_path / "k", [0])
     with pytest.raises(ConfigError, match="no public key for agent_3"):
         Verifier.load(tmp_path / "k", ["agent_0", "agent_3"])
+
+
+def test_no_agent_key_can_vouch_for_a_broadcast(fleet):
+    """A global is the server's: one naming an agent does not even decode, and one signed by an
+    agent's key is a forgery; an agent trusts the server's public key only."""
+    keys, signers, verifier = fleet
+    with pytest.raises(EnvelopeError, match="server broadcast and carries no agent key"):
+        make("global", "admm", 3, [np.ones(5), np.ones(5)], agent=1, done=1)
+    fake = signers["agent_1"].sign(make("global", "admm", 3, [np.ones(5), np.ones(5)], done=1))
+    assert verifier.check(received(fake)).startswith("forged: kind=global round=3 claims to be from server, "
+                                                     "signed by agent_1")
+    assert sorted(Verifier.load(keys, ["server"]).keys) == ["server"]

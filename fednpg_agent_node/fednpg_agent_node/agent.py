@@ -63,9 +63,10 @@ class FedAgent:
         self.strategy = AGENT_STRATEGIES[cfg.algo](cfg, self.policy, s, log)
         self.problem: LocalProblem | None = None
         self._direction: np.ndarray | None = None  # this round's probe: the line the trials are on
-        self.round = -1
+        self.round = -1          # the round of this agent's last local step
+        self.heard = -1          # the newest global broadcast it has taken
         self.report: RoundReport | None = None
-        self._last: tuple[tuple, Envelope | None] | None = None
+        self._replies: dict[tuple, Envelope | None] = {}  # this round's replies, by (round, kind, it)
 
     @property
     def d(self) -> int:
@@ -81,7 +82,8 @@ class FedAgent:
         p = self.problem
         batch = None if p is None else {"theta": p.theta, "obs": p.obs.numpy(), "act": p.act.numpy(),
                                         "adv": p.adv.numpy()}
-        return {"identity": self._identity(), "round": self.round, "collector": self.collector.state(),
+        return {"identity": self._identity(), "round": self.round, "heard": self.heard,
+                "collector": self.collector.state(),
                 "strategy": self.strategy.state(), "batch": batch, "direction": self._direction}
 
     def restore(self, st: dict) -> None:
@@ -96,21 +98,28 @@ class FedAgent:
             self.problem = None if b is None else LocalProblem(self.policy, b["theta"], b["obs"], b["act"], b["adv"],
                                                                self.cfg.damping)
             self._direction = st["direction"]
-            self.round, self._last, self.report = int(st["round"]), None, None
+            self.round, self.heard, self._replies, self.report = int(st["round"]), int(st["heard"]), {}, None
         except (KeyError, TypeError, ValueError) as err:
             raise StateError(f"agent {self.id}: state does not fit: {err!r}") from None
 
     def handle(self, msg: Envelope) -> Envelope | None:
         """Reply to a broadcast, or None when this agent is not asked.
 
-        A repeated broadcast (the server re-sends when its quorum was not met) gets the
-        same reply again: the local step, and the ADMM state, advance once per round.
+        A repeated broadcast of this round (the server re-sends when its quorum was not met,
+        or re-opens the round after a restart) gets the same reply again: the local step,
+        and the ADMM state, advance once per round. An older global (a replay of a recorded,
+        validly signed one) is refused: it would take the dual step twice.
         """
         key = (msg.round, msg.kind, msg.extra.get("it"))
-        if self._last is not None and self._last[0] == key:
-            return self._last[1]
+        if key in self._replies:
+            return self._replies[key]
+        if msg.kind == "global" and msg.round <= self.heard:
+            raise EnvelopeError(f"global of round {msg.round}, but this agent has taken round {self.heard}'s "
+                                f"(an old or replayed broadcast)")
         reply = self._reply(msg)
-        self._last = (key, reply)
+        if msg.kind == "global":
+            self._replies, self.heard = {}, msg.round
+        self._replies[key] = reply
         return reply
 
     def _reply(self, msg: Envelope) -> Envelope | None:

@@ -28,7 +28,8 @@ from msgs_adapter.signing import SERVER, principal  # noqa: E402
 
 from .agent import FedAgent, limit_threads  # noqa: E402
 from .config import AgentConfig, task_defaults  # noqa: E402
-from .state_io import StateError, StateRing  # noqa: E402
+from .state_io import StateRing  # noqa: E402
+from .state_io import load as load_state  # noqa: E402
 
 
 class AgentNode(Node):
@@ -46,6 +47,7 @@ class AgentNode(Node):
         if agent_id < 0 or seed < 0:
             raise ConfigError(f"agent_id and seed must be non-negative, got {agent_id}, {seed}")
         self.agent = FedAgent(agent_id, self._config(), seed, log=self.get_logger().warning)
+        self.seed = seed
         self.signer, self.verifier = keys(self, principal(agent_id), [SERVER])
         self.throttled = Throttled(self)
         state_dir = self.get_parameter("state_dir").value
@@ -79,16 +81,20 @@ class AgentNode(Node):
     def _restore(self, rnd: int) -> None:
         """Continue from the state saved after this agent's last reply before round ``rnd``."""
         self.restored = True
-        try:
-            saved = self.ring.before(rnd)
-            if saved is None:
-                return
-            self.agent.restore(saved[1])
-        except StateError as err:
-            self.get_logger().error(f"cannot restore this agent's state, starting afresh: {err}")
+        for saved_round, path in self.ring.before(rnd):
+            fresh = FedAgent(self.agent.id, self.agent.cfg, self.seed, log=self.get_logger().warning)
+            try:
+                fresh.restore(load_state(path))  # into a fresh agent: a failure halfway leaves nothing mixed
+            except Exception as err:  # noqa: BLE001 - a bad file must not stop the robot: try an older one
+                self.get_logger().error(f"cannot restore {path}: {type(err).__name__}: {err}")
+                continue
+            self.agent = fresh
+            self.get_logger().info(f"agent {self.agent.id}: restored its state after round {saved_round} "
+                                   f"({path}); the broadcast is of round {rnd}")
             return
-        self.get_logger().info(f"agent {self.agent.id}: restored its state after round {saved[0]} "
-                               f"({self.ring.dir}); the broadcast is of round {rnd}")
+        if any(True for _ in self.ring.before(rnd + 1)):
+            self.get_logger().error(f"agent {self.agent.id}: no usable saved state before round {rnd}: starting "
+                                    f"afresh (lambda_i = 0)")
 
     def close(self) -> None:
         self.pub.wait_for_all_acked(rclpy.duration.Duration(seconds=10))
@@ -101,7 +107,7 @@ class AgentNode(Node):
             if forged:  # before anything is acted on: a forged done=1 once stopped every agent
                 self.throttled.warning(forged.split(":")[0], f"ignored broadcast: {forged}")
                 return
-            if env.extra.get("done") == "1":
+            if env.extra.get("done") == "1" and env.round > self.agent.heard:  # an old done is a replay
                 self.get_logger().info(f"server finished after round {env.round - 1}: shutting down")
                 self.done = True
                 return
@@ -109,13 +115,16 @@ class AgentNode(Node):
                 self._restore(env.round)
             reply = self.agent.handle(env)
         except EnvelopeError as err:
-            self.get_logger().warning(f"ignored broadcast: {err}")
+            self.throttled.warning("ignored", f"ignored broadcast: {err}")
             return
+        if reply is not None:
+            self.pub.publish(to_msg(self.signer.sign(reply) if self.signer else reply))
+        if self.ring is not None and (reply is not None or env.kind == "global"):
+            # after the reply is out (durability never delays a round); a global this agent was
+            # not selected for still moved its dual variable
+            self.ring.save(env.round, self.agent.state())
         if reply is None:
             return
-        self.pub.publish(to_msg(self.signer.sign(reply) if self.signer else reply))
-        if self.ring is not None:  # after the reply is out: durability never delays the round
-            self.ring.save(reply.round, self.agent.state())
         rep = self.agent.report
         if rep is not None and rep.round == env.round and env.kind == "global":
             self.metrics.publish(String(data=json.dumps({

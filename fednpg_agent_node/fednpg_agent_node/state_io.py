@@ -75,7 +75,11 @@ class StateRing:
             old.unlink(missing_ok=True)
         return path
 
-    def before(self, rnd: int) -> tuple[int, dict[str, Any]] | None:
-        """The newest saved state of a round before ``rnd``, or None."""
-        found = [p for p in sorted(self.dir.glob("round_*.npz")) if int(p.stem.split("_")[1]) < rnd]
-        return (int(found[-1].stem.split("_")[1]), load(found[-1])) if found else None
+    def before(self, rnd: int) -> list[tuple[int, Path]]:
+        """The saved states of rounds before ``rnd``, newest first (an older one if a newer is bad)."""
+        found = []
+        for p in self.dir.glob("round_*.npz"):
+            tag = p.stem.split("_")[-1]
+            if tag.isdigit() and int(tag) < rnd:
+                found.append((int(tag), p))
+        return sorted(found, reverse=True)

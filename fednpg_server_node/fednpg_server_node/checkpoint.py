@@ -28,6 +28,11 @@ def atomic_savez(path: str | Path, arrays: dict[str, np.ndarray], info: dict) ->
         f.flush()
         os.fsync(f.fileno())
     os.replace(tmp, path)
+    fd = os.open(path.parent, os.O_RDONLY)  # the rename itself survives a power cut
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
     return path
 
 

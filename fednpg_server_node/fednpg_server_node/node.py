@@ -102,7 +102,7 @@ class ServerNode(Node):
             info = json.loads(msg.data)
             agent, topic, d = int(info["agent"]), str(info["update_topic"]), int(info["d"])
             validate_full_topic_name(topic)
-        except (ValueError, KeyError, TypeError, AttributeError, InvalidTopicNameException) as err:
+        except (ValueError, KeyError, TypeError, AttributeError, OverflowError, InvalidTopicNameException) as err:
             reason = str(err).splitlines()[0] if str(err) else type(err).__name__
             self.server.reject("malformed", f"malformed: registration {msg.data[:80]!r}: {reason}")
             return

@@ -27,7 +27,8 @@ from .step_rule import STEP_RULES
 from .strategies import SERVER_STRATEGIES, Ask, Direction, Outcome
 
 REJECT_LOG_INTERVAL_S = 5.0
-LABEL_ROOM = 64 * 1024  # CDR header, layout and label of any honest message
+LABEL_ROOM = 64 * 1024
+MAX_BATCH = 10_000_000  # env steps one agent can claim for one round's batch  # CDR header, layout and label of any honest message
 # Label values the server reads from a round's first-phase messages, and how they must parse.
 NUMERIC_EXTRAS: dict[str, type] = {"eps": int, "steps": int, "ret": float, "kl": float, "ev": float, "sat": float}
 
@@ -237,8 +238,10 @@ class FedServer:
         width = self.state.obs.vector().size
         if got is None or msg.stats.size != width:
             return f"wrong size: {who} stats={msg.stats.size}, observation moments take {width}"
-        if str(int(got.count)) != msg.extra.get("steps"):
+        if str(int(got.count)) != msg.extra.get("steps") or got.count > MAX_BATCH:
             return f"malformed: {who} moments of {got.count:g} observations, the batch has steps={msg.extra.get('steps')}"
+        if not np.isfinite(self.state.obs.merge(got).vector()).all():  # would poison every later round
+            return f"malformed: {who} moments would make the merged observation statistics non-finite"
         return None
 
     def _phase_agents(self) -> list[int]:

@@ -131,6 +131,8 @@ def build(label: str, data: np.ndarray, shape: tuple[int, ...] | None = None) ->
         meta.pop(key, None)
     if kind in AGENT_KINDS and agent is None:
         raise EnvelopeError(f"kind={kind} message lacks the agent key")
+    if kind not in AGENT_KINDS and agent is not None:  # a broadcast is the server's: its key, never an agent's
+        raise EnvelopeError(f"kind={kind} is a server broadcast and carries no agent key (agent={agent})")
     if d == 0:
         raise EnvelopeError("d=0: empty parameter vector")
     n_rows = expected_rows(kind, d)

@@ -36,6 +36,8 @@ class Moments:
         v = np.asarray(v, dtype=np.float64)
         if v.ndim != 1 or v.size < 3 or v.size % 2 == 0:
             raise ValueError(f"moments need 1 + 2k values (count, mean, M2), got {v.size}")
+        if not np.isfinite(v).all():
+            raise ValueError("moments must be finite")
         k = (v.size - 1) // 2
         count, mean, m2 = float(v[0]), v[1:1 + k].copy(), v[1 + k:].copy()
         if not (count >= 0 and count == int(count)) or (m2 < 0).any():

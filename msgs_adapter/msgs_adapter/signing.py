@@ -26,7 +26,7 @@ from cryptography.hazmat.primitives import serialization
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
 
 from .checks import ConfigError
-from .envelope import Envelope
+from .envelope import AGENT_KINDS, Envelope
 
 SIG = "sig"
 SERVER = "server"
@@ -88,9 +88,11 @@ class Verifier:
 
     @classmethod
     def load(cls, keys_dir: str | Path, names: list[str] | None = None) -> "Verifier":
-        """Every ``*.pub`` in ``keys_dir`` (``names``: these must be among them)."""
+        """The ``*.pub`` in ``keys_dir``: ``names`` only (each must be there), or every one."""
         keys = {}
         for path in sorted(Path(keys_dir).glob("*.pub")):
+            if names is not None and path.stem not in names:
+                continue  # an agent trusts the server's key only, never another agent's
             try:
                 key = serialization.load_pem_public_key(path.read_bytes())
             except (OSError, ValueError) as err:
@@ -126,12 +128,17 @@ class Verifier:
         return f"forged: {what} claims to be from {claimed}, {by}"
 
     def check(self, env: Envelope) -> str | None:
+        """An agent kind must verify with its agent's key, a broadcast with the server's
+        (``build`` refuses an agent= on a broadcast, so no agent key can ever vouch for one)."""
         what = f"kind={env.kind} round={env.round}"
-        return self._reason(principal(env.agent), env.extra.get(SIG), signed_bytes(env), what)
+        claimed = principal(env.agent) if env.kind in AGENT_KINDS else SERVER
+        return self._reason(claimed, env.extra.get(SIG), signed_bytes(env), what)
 
     def check_registration(self, info: dict) -> str | None:
-        return self._reason(principal(int(info["agent"])), info.get(SIG), _registration_bytes(info),
-                            "registration")
+        sig = info.get(SIG)
+        if sig is not None and not isinstance(sig, str):
+            return "malformed: registration's sig is not a string"
+        return self._reason(principal(int(info["agent"])), sig, _registration_bytes(info), "registration")
 
 
 def init_keys(keys_dir: str | Path, agents: list[int]) -> list[Path]:
