@@ -24,6 +24,7 @@ import yaml
 from fednpg_agent_node.initial import write_initial_checkpoint
 from fednpg_server_node import checkpoint
 from fednpg_server_node.run_log import Progress
+from msgs_adapter.checks import ConfigError
 from msgs_adapter.dds_env import apply_large_message_profile
 from msgs_adapter.signing import init_keys
 
@@ -124,6 +125,7 @@ class Federation:
 
 
 PR_SET_PDEATHSIG = 1
+MAX_DOMAIN_ID = 232  # the highest id whose RTPS ports fit in 16 bits (ROS 2 "About Domain ID")
 
 
 def _die_with_parent(launcher: int) -> None:
@@ -190,6 +192,9 @@ def run(cfg: RunConfig, out: str | Path, opts: LaunchOptions | None = None, prog
     after its last reply before the round the server reopens (``agents/``), with the run's keys.
     """
     opts, out = opts or LaunchOptions(), Path(out)
+    if opts.domain_id is not None and not 0 <= opts.domain_id <= MAX_DOMAIN_ID:
+        raise ConfigError(f"--domain-id must be in 0..{MAX_DOMAIN_ID} (DDS derives UDP ports from it; "
+                          f"0-101 is safe on Linux), got {opts.domain_id}")
     if not resume:
         prepare(cfg, out)
     env = {**ros_env(opts.domain_id), **opts.extra_env}

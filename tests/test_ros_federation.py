@@ -167,3 +167,11 @@ def test_a_killed_federation_resumes_bit_for_bit(tmp_path):
     assert strip(metrics_rows(out)) == strip(metrics_rows(tmp_path / "sim"))
     logs = {p.name: p.read_text() for p in (out / "logs").iterdir()}
     assert all("restored its state after round" in logs[f"agent_{i}.log"] for i in range(3))
+
+
+def test_a_domain_id_out_of_range_is_a_one_line_error(tmp_path, capsys):
+    assert cli.main(["run", "--agents", "1", "--iterations", "1", "--domain-id", "300",
+                     "--out", str(tmp_path / "r")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == ("fednpg: error: --domain-id must be in 0..232 (DDS derives UDP ports from it; 0-101 is safe on "
+                   "Linux), got 300") and not (tmp_path / "r").exists()
