@@ -12,6 +12,7 @@ import ctypes
 import functools
 import os
 import random
+import shutil
 import signal
 import subprocess
 import sys
@@ -26,7 +27,7 @@ from fednpg_server_node import checkpoint
 from fednpg_server_node.run_log import Progress
 from msgs_adapter.checks import ConfigError
 from msgs_adapter.dds_env import apply_large_message_profile
-from msgs_adapter.signing import init_keys
+from msgs_adapter.signing import SERVER, init_keys, principal
 
 from .config import SERVER_KEYS, RunConfig
 from .runs import rounds_done, write_config
@@ -63,11 +64,11 @@ def node_params(cfg: RunConfig, out: Path, opts: LaunchOptions) -> tuple[dict, l
     server.update(algo=cfg.algo, seed=cfg.seed, run_dir=str(out.resolve()), iterations=cfg.iterations,
                   agents=list(range(cfg.agents)), keep_checkpoints=cfg.keep_checkpoints,
                   round_timeout_s=float(opts.round_timeout_s), start_timeout_s=float(opts.start_timeout_s),
-                  extra_subscribers=int(opts.record), keys_dir=str(keys_dir(out)))
+                  extra_subscribers=int(opts.record), keys_dir=str(node_keys(out, SERVER)))
     # no 'checkpoint': the server takes the newest in run_dir/checkpoints, so a restart (by hand
     # from params/server.yaml, or fednpg run --resume) continues instead of starting at round 0
     agent = {k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(cfg.agent).items()}
-    agents = [{**agent, "agent_id": i, "seed": cfg.seed, "keys_dir": str(keys_dir(out)),
+    agents = [{**agent, "agent_id": i, "seed": cfg.seed, "keys_dir": str(node_keys(out, principal(i))),
                "state_dir": str(out.resolve() / "agents")} for i in range(cfg.agents)]
     return server, agents
 
@@ -170,7 +171,27 @@ def _signal_group(p: subprocess.Popen, sig: int) -> None:
 
 
 def keys_dir(out: Path) -> Path:
+    """The fleet's public keys (what replay and audit read); each node's own in nodes/<name>/."""
     return out.resolve() / "keys"
+
+
+def node_keys(out: Path, name: str) -> Path:
+    return keys_dir(out) / "nodes" / name
+
+
+def provision_keys(out: Path, agents: list[int]) -> None:
+    """A key pair per node, each private key alone in its node's directory (mode 0700) with
+    the public keys that node verifies: the server's for an agent, every agent's for the
+    server. So a compromised agent process on this machine holds no other node's key."""
+    keys = keys_dir(out)
+    init_keys(keys, agents)
+    names = [SERVER, *(principal(a) for a in agents)]
+    for name in names:
+        own = node_keys(out, name)
+        own.mkdir(parents=True, mode=0o700)
+        (keys / f"{name}.key").rename(own / f"{name}.key")
+        for peer in ([principal(a) for a in agents] if name == SERVER else [SERVER]):
+            shutil.copyfile(keys / f"{peer}.pub", own / f"{peer}.pub")
 
 
 def prepare(cfg: RunConfig, out: Path) -> None:
@@ -178,7 +199,7 @@ def prepare(cfg: RunConfig, out: Path) -> None:
     checkpoint (theta^0 is the policy's seeded init)."""
     write_config(out, cfg)
     if not keys_dir(out).exists():
-        init_keys(keys_dir(out), list(range(cfg.agents)))
+        provision_keys(out, list(range(cfg.agents)))
     write_initial_checkpoint(checkpoint.path_for(out / "checkpoints", 0), cfg.env, cfg.agent.hidden, cfg.seed,
                              cfg.server, list(range(cfg.agents)), checkpoint_meta(cfg))
 

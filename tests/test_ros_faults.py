@@ -67,7 +67,7 @@ def test_rogue_messages_are_rejected_counted_and_left_out(tmp_path):
     executor.add_node(node)
     seen: dict[str, object] = {}
     d = int(checkpoint.load(checkpoint.path_for(out / "checkpoints", 0))[0].theta.size)
-    agent1 = Signer.load(out / "keys", "agent_1")  # the compromised robot's own key
+    agent1 = Signer.load(out / "keys" / "nodes" / "agent_1", "agent_1")  # the compromised robot's own key
     pub = node.create_publisher(Float64MultiArray, ROGUE_TOPIC, qos.large_vectors())
     glob = node.create_publisher(Float64MultiArray, qos.GLOBAL_TOPIC, qos.large_vectors())
     reg = node.create_publisher(String, qos.REGISTER_TOPIC, qos.registration())

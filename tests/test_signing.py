@@ -104,3 +104,15 @@ def test_no_agent_key_can_vouch_for_a_broadcast(fleet):
     assert verifier.check(received(fake)).startswith("forged: kind=global round=3 claims to be from server, "
                                                      "signed by agent_1")
     assert sorted(Verifier.load(keys, ["server"]).keys) == ["server"]
+
+
+def test_a_local_run_gives_each_node_only_its_own_private_key(tmp_path):
+    from fednpg.launch import keys_dir, node_keys, provision_keys
+    provision_keys(tmp_path, [0, 1])
+    assert sorted(p.name for p in keys_dir(tmp_path).glob("*")) == ["agent_0.pub", "agent_1.pub", "nodes",
+                                                                    "server.pub"]
+    assert sorted(p.name for p in node_keys(tmp_path, "agent_1").iterdir()) == ["agent_1.key", "server.pub"]
+    assert sorted(p.name for p in node_keys(tmp_path, "server").iterdir()) == ["agent_0.pub", "agent_1.pub",
+                                                                               "server.key"]
+    assert stat.S_IMODE(node_keys(tmp_path, "agent_1").stat().st_mode) == 0o700
+    assert Verifier.load(keys_dir(tmp_path)).keys.keys() == {"server", "agent_0", "agent_1"}
