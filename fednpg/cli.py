@@ -14,7 +14,7 @@ from msgs_adapter.checks import ConfigError, positive
 from msgs_adapter.envelope import EnvelopeError
 from msgs_adapter.mcap_io import LogError
 
-from .config import LEGACY_DEFAULTS, RunConfig, from_dict, load_yaml
+from .config import RunConfig, from_dict, load_yaml, saved_settings
 
 
 def _hidden(text: str) -> list[int]:
@@ -55,7 +55,7 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
 def resolve(args: argparse.Namespace) -> RunConfig:
     values: dict[str, Any] = load_yaml(args.config) if args.config else {}
     if isinstance(values.get("settings"), dict):  # a run's own config.yaml: reuse its settings
-        values = {**LEGACY_DEFAULTS, **values["settings"]}
+        values = saved_settings(values["settings"])
         values.pop("name", None)
     values.update(dict(args.set))
     for key in ("env", "agents", "algo", "iterations", "seed", "fraction", "rho", "delta", "eta", "step",

@@ -83,9 +83,13 @@ LEGACY_DEFAULTS: dict[str, Any] = {"step": "paper", "mean_output": "tanh", "crit
                                    "obs_norm": False}
 
 
+def saved_settings(settings: dict[str, Any]) -> dict[str, Any]:
+    """A recorded run's config.yaml settings, the keys it predates at their old behaviour."""
+    return {**LEGACY_DEFAULTS, **settings}
+
+
 def from_saved(settings: dict[str, Any]) -> RunConfig:
-    """A recorded run's RunConfig: its config.yaml settings, keys it predates at their old behaviour."""
-    return from_dict({**LEGACY_DEFAULTS, **settings})
+    return from_dict(saved_settings(settings))
 
 
 def load_yaml(path: str | Path) -> dict[str, Any]:

@@ -7,7 +7,6 @@ left in /dev/shm.
 """
 from __future__ import annotations
 
-import csv
 import ctypes
 import functools
 import os
@@ -24,7 +23,7 @@ import yaml
 
 from fednpg_agent_node.initial import write_initial_checkpoint
 from fednpg_server_node import checkpoint
-from fednpg_server_node.run_log import Progress
+from fednpg_server_node.run_log import Progress, complete_rows
 from msgs_adapter.checks import ConfigError
 from msgs_adapter.dds_env import apply_large_message_profile
 from msgs_adapter.signing import SERVER, init_keys, principal
@@ -278,8 +277,7 @@ def _monitor(fed: Federation, metrics: Path, bar: Progress | None, shown: int = 
     while True:
         server_code = fed.procs["server"].poll()
         if metrics.exists():
-            with open(metrics) as f:
-                rows = [r for r in csv.DictReader(f) if r.get("skipped") is not None]  # complete lines only
+            rows = complete_rows(metrics)[1]
             for row in rows[shown:]:
                 if bar:
                     bar.show(row)

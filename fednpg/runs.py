@@ -2,12 +2,11 @@
 server's (fednpg_server_node.run_log), shared by the simulator and the ROS server node."""
 from __future__ import annotations
 
-import csv
-import io
 from pathlib import Path
 
 import yaml
 
+from fednpg_server_node.run_log import complete_rows
 from msgs_adapter.checks import ConfigError
 from msgs_adapter.mcap_io import series
 from msgs_adapter.signing import Verifier
@@ -40,15 +39,9 @@ def read_config(run: str | Path) -> RunConfig:
 
 
 def rounds_done(run: str | Path) -> int:
-    """The last round of metrics.csv's complete rows (a run killed mid-write leaves a partial
-    last line, which does not count), 0 without any."""
-    try:
-        text = (Path(run) / "metrics.csv").read_text()
-    except FileNotFoundError:
-        return 0
-    rows = list(csv.reader(io.StringIO(text[:text.rfind("\n") + 1])))
-    complete = [row for row in rows[1:] if len(row) == len(rows[0])]
-    return int(complete[-1][0]) if complete else 0
+    """The last round of metrics.csv's complete rows, 0 without any."""
+    rows = complete_rows(Path(run) / "metrics.csv")[1]
+    return int(rows[-1]["round"]) if rows else 0
 
 
 def load_verifier(log: str | Path, keys: str | None) -> Verifier | None:

@@ -23,8 +23,9 @@ from msgs_adapter import qos  # noqa: E402
 from msgs_adapter.checks import ConfigError  # noqa: E402
 from msgs_adapter.codec import from_msg, to_msg  # noqa: E402
 from msgs_adapter.envelope import EnvelopeError  # noqa: E402
-from msgs_adapter.node_main import Throttled, guarded, keys, run_node  # noqa: E402
+from msgs_adapter.node_main import guarded, keys, run_node  # noqa: E402
 from msgs_adapter.signing import SERVER, principal  # noqa: E402
+from msgs_adapter.throttle import RateLimitedLog  # noqa: E402
 
 from .agent import FedAgent, limit_threads  # noqa: E402
 from .config import AgentConfig, task_defaults  # noqa: E402
@@ -49,7 +50,7 @@ class AgentNode(Node):
         self.agent = FedAgent(agent_id, self._config(), seed, log=self.get_logger().warning)
         self.seed = seed
         self.signer, self.verifier = keys(self, principal(agent_id), [SERVER])
-        self.throttled = Throttled(self)
+        self.throttled = RateLimitedLog(self.get_logger().warning)
         state_dir = self.get_parameter("state_dir").value
         self.ring = StateRing(Path(state_dir) / f"agent_{agent_id}") if state_dir else None
         self.restored = self.ring is None  # with a ring: restore (or not) at the first broadcast
@@ -92,7 +93,7 @@ class AgentNode(Node):
             self.get_logger().info(f"agent {self.agent.id}: restored its state after round {saved_round} "
                                    f"({path}); the broadcast is of round {rnd}")
             return
-        if any(True for _ in self.ring.before(rnd + 1)):
+        if self.ring.before(rnd + 1):
             self.get_logger().error(f"agent {self.agent.id}: no usable saved state before round {rnd}: starting "
                                     f"afresh (lambda_i = 0)")
 
@@ -105,7 +106,7 @@ class AgentNode(Node):
             env = from_msg(msg)
             forged = self.verifier.check(env) if self.verifier else None
             if forged:  # before anything is acted on: a forged done=1 once stopped every agent
-                self.throttled.warning(forged.split(":")[0], f"ignored broadcast: {forged}")
+                self.throttled.say(forged.split(":")[0], f"ignored broadcast: {forged}")
                 return
             if env.extra.get("done") == "1" and env.round > self.agent.heard:  # an old done is a replay
                 self.get_logger().info(f"server finished after round {env.round - 1}: shutting down")
@@ -115,7 +116,7 @@ class AgentNode(Node):
                 self._restore(env.round)
             reply = self.agent.handle(env)
         except EnvelopeError as err:
-            self.throttled.warning("ignored", f"ignored broadcast: {err}")
+            self.throttled.say("ignored", f"ignored broadcast: {err}")
             return
         if reply is not None:
             self.pub.publish(to_msg(self.signer.sign(reply) if self.signer else reply))

@@ -124,11 +124,8 @@ class Sampler:
                 obs, _ = env.reset()
                 self.ep_len, self.ep_ret = 0, 0.0
         self.obs = obs
-        if norm is None:
-            return Batch(raw_buf, act_buf, rew, terminal, boundary, final_obs, obs.copy(), returns,
-                         Moments.of(raw_buf))
-        # elementwise, so exactly what the policy saw step by step
-        return Batch(norm(raw_buf), act_buf, rew, terminal, boundary, norm(final_obs), norm(obs), returns,
+        seen = np.copy if norm is None else norm  # elementwise, so exactly what the policy saw step by step
+        return Batch(seen(raw_buf), act_buf, rew, terminal, boundary, seen(final_obs), seen(obs), returns,
                      Moments.of(raw_buf))
 
 

@@ -5,6 +5,7 @@ Shared by the in-process simulator and the ROS server node, so both write the sa
 from __future__ import annotations
 
 import csv
+import io
 import math
 import sys
 import time
@@ -19,6 +20,18 @@ COLUMNS = ["round", "wall_time_s", "env_steps", "mean_return", "episodes", "part
            "uplink_bytes_per_agent", "downlink_bytes", "step_norm", "alpha", "kl", "kl_round", "gain",
            "ls_tries", "ls_fraction", "explained_variance", "theta_norm", "saturation", "cg_iterations",
            "rejected", "skipped"]
+
+
+def complete_rows(path: str | Path) -> tuple[list[str], list[dict]]:
+    """metrics.csv's header and complete rows ([] and [] if there is none): a process killed
+    mid-write leaves a torn last line, which does not count."""
+    try:
+        text = Path(path).read_text()
+    except FileNotFoundError:
+        return [], []
+    reader = csv.DictReader(io.StringIO(text[:text.rfind("\n") + 1]))
+    rows = [r for r in reader if None not in r.values() and None not in r]
+    return list(reader.fieldnames or []), rows
 
 
 class RunRecorder:
@@ -38,15 +51,10 @@ class RunRecorder:
         self.keep, self.meta = keep_checkpoints, meta
         (self.out / "checkpoints").mkdir(parents=True, exist_ok=True)
         path = self.out / "metrics.csv"
-        previous, header, dropped = [], COLUMNS, False
-        if append and path.exists():
-            with open(path) as f:
-                reader = csv.DictReader(f)
-                previous, header = list(reader), reader.fieldnames or COLUMNS
-            kept = [r for r in previous if None not in r.values() and None not in r  # not a torn last line
-                    and (upto is None or int(r["round"]) <= upto)]
-            previous, dropped = kept, len(kept) < len(previous)
-        if previous and (header != COLUMNS or dropped):  # older columns, or rows to run again
+        previous = []
+        if append:
+            previous = [r for r in complete_rows(path)[1] if upto is None or int(r["round"]) <= upto]
+        if previous:  # rewritten under today's columns, without a torn line or the rows to run again
             tmp = path.with_name(path.name + ".tmp")
             with open(tmp, "w", newline="") as f:
                 w = csv.DictWriter(f, COLUMNS, restval="", extrasaction="ignore")

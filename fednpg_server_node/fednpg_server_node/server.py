@@ -10,7 +10,6 @@ step rule (``step_rule.py``) decide what each phase's replies become.
 from __future__ import annotations
 
 import math
-import time
 from collections import Counter
 from dataclasses import dataclass, field
 from typing import Callable
@@ -20,6 +19,7 @@ import numpy as np
 from msgs_adapter.checks import ConfigError
 from msgs_adapter.envelope import Envelope, expected_rows, make
 from msgs_adapter.moments import Moments
+from msgs_adapter.throttle import RateLimitedLog
 
 from .aggregation import Step
 from .config import ServerConfig
@@ -27,8 +27,8 @@ from .step_rule import STEP_RULES
 from .strategies import SERVER_STRATEGIES, Ask, Direction, Outcome
 
 REJECT_LOG_INTERVAL_S = 5.0
-LABEL_ROOM = 64 * 1024
-MAX_BATCH = 10_000_000  # env steps one agent can claim for one round's batch  # CDR header, layout and label of any honest message
+LABEL_ROOM = 64 * 1024  # CDR header, layout and label of any honest message
+MAX_BATCH = 10_000_000  # env steps one agent can claim for one round's batch
 # Label values the server reads from a round's first-phase messages, and how they must parse.
 NUMERIC_EXTRAS: dict[str, type] = {"eps": int, "steps": int, "ret": float, "kl": float, "ev": float, "sat": float}
 
@@ -104,7 +104,7 @@ class FedServer:
         self.rng = np.random.default_rng()
         self.rng.bit_generator.state = state.rng_state
         self.d = int(state.theta.size)
-        self._reject_log: dict[str, tuple[float, int]] = {}  # category -> (last line's time, rejections since)
+        self._reject_log = RateLimitedLog(lambda line: self.log(line), REJECT_LOG_INTERVAL_S)
         self._reset_round()
 
     @classmethod
@@ -144,18 +144,18 @@ class FedServer:
             self.selected = list(self.agent_ids)
         self.round_open = True
         self.expect_kind = self.strategy.uplink_kind
-        used = {"used": ",".join(map(str, self.state.used))} if self.state.used else {}
-        obs = self.state.obs.vector() if self.state.obs is not None else None
-        msg = make("global", self.cfg.algo, rnd, [self.state.theta, self.state.y], stats=obs,
-                   agents=",".join(map(str, self.selected)), **used)
-        return self._send(msg)
+        return self._send(self._global(rnd, self.selected))
 
     def closing(self) -> Envelope:
         """The final broadcast (``done=1``): the last theta, y and moments, and the agents stop."""
+        return self._global(self.state.round + 1, self.agent_ids, done=1)
+
+    def _global(self, rnd: int, agents: list[int], **extra) -> Envelope:
+        """theta, y and the merged moments, naming the agents asked and those whose replies formed y."""
         obs = self.state.obs.vector() if self.state.obs is not None else None
         used = {"used": ",".join(map(str, self.state.used))} if self.state.used else {}
-        return make("global", self.cfg.algo, self.state.round + 1, [self.state.theta, self.state.y], stats=obs,
-                    agents=",".join(map(str, self.agent_ids)), done=1, **used)
+        return make("global", self.cfg.algo, rnd, [self.state.theta, self.state.y], stats=obs,
+                    agents=",".join(map(str, agents)), **used, **extra)
 
     def _send(self, msg: Envelope) -> Envelope:
         self.broadcast = msg
@@ -185,26 +185,12 @@ class FedServer:
         """Count and log a rejection (also used by drivers for messages that fail decoding).
 
         Every rejection is counted; a flood is logged as one line per category per
-        REJECT_LOG_INTERVAL_S, saying how many it stands for, never a line per message.
+        REJECT_LOG_INTERVAL_S, saying how many it stands for, never a line per message
+        (the rest are said at the round's end).
         """
         self.state.rejected[category] += 1
-        now = time.monotonic()
-        last, quiet = self._reject_log.get(category, (-math.inf, 0))
-        if now - last >= REJECT_LOG_INTERVAL_S:
-            more = f" (and {quiet} more '{category}' rejection(s) since the last such line)" if quiet else ""
-            self.log(f"rejected: {reason}{more}")
-            self._reject_log[category] = (now, 0)
-        else:
-            self._reject_log[category] = (last, quiet + 1)
+        self._reject_log.say(category, f"rejected: {reason}")
         return reason
-
-    def flush_rejections(self) -> None:
-        """Log the rejections a flood left unlogged (at every round's end, so none goes unsaid)."""
-        for category, (last, quiet) in self._reject_log.items():
-            if quiet:
-                self.log(f"rejected: {quiet} more '{category}' message(s) in the last "
-                         f"{time.monotonic() - last:.0f} s (counted; one line per {REJECT_LOG_INTERVAL_S:g} s)")
-                self._reject_log[category] = (last, 0)
 
     def _check(self, msg: Envelope) -> str | None:
         who = f"agent {msg.agent} round {msg.round} kind={msg.kind}"
@@ -299,7 +285,7 @@ class FedServer:
         return first
 
     def _finish(self, step: Step) -> RoundResult:
-        self.flush_rejections()
+        self._reject_log.flush("rejected: ")
         if step.skipped:
             self.log(f"round {self.current_round}: no step: {step.skipped}")
         msgs = [self.first[a] for a in sorted(self.first)]  # arrival order must not matter

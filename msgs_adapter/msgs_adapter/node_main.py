@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import functools
 import sys
-import time
 from typing import Callable
 
 import rclpy
@@ -40,25 +39,6 @@ def run_node(make_node: Callable[[], Node], prog: str, argv: list[str] | None = 
             node.destroy_node()
         rclpy.try_shutdown()
     return code
-
-
-class Throttled:
-    """Warnings of one category at most once per ``interval_s``, saying how many were held back
-    (rclpy's throttle is per call site and drops the count)."""
-
-    def __init__(self, node: Node, interval_s: float = 5.0):
-        self.node, self.interval = node, interval_s
-        self.last: dict[str, tuple[float, int]] = {}
-
-    def warning(self, category: str, message: str) -> None:
-        now = time.monotonic()
-        last, held = self.last.get(category, (-float("inf"), 0))
-        if now - last < self.interval:
-            self.last[category] = (last, held + 1)
-            return
-        more = f" (and {held} more since the last such line)" if held else ""
-        self.node.get_logger().warning(message + more)
-        self.last[category] = (now, 0)
 
 
 def guarded(callback: Callable) -> Callable:
