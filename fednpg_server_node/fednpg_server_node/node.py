@@ -149,21 +149,25 @@ class ServerNode(Node):
     # ---- the round loop --------------------------------------------------------------
     def _ready(self) -> tuple[bool, str]:
         """(open the round now?, why not). The first round this process opens waits until every
-        agent is registered and listening, and so are ``extra_subscribers`` others (the
-        recorder of ``fednpg run --record`` must hear round 1 too); after start_timeout_s a
+        agent is registered and listening, and ``extra_subscribers`` others (the recorder of
+        ``fednpg run --record``) listen to it and to every agent's update topic, so round 1 is
+        recorded whole; after start_timeout_s a
         quorum of listening agents is enough. Later rounds open at once on whoever is alive:
         a dead agent, a dead recorder or a partition costs at most a deadline, never a stall."""
         if self.opened:
             return True, ""
         ids, listening = self.server.agent_ids, self._listening()
         subs = self.pub.get_subscription_count()
+        # the recorder must hear the agents' first replies too, not only the server's first broadcast
+        unrecorded = [a for a, t in self.registered.items() if self.count_subscribers(t) < 1 + self.extra_subscribers]
         everyone = (len(self.registered) == len(ids) and listening == len(self.registered)
-                    and subs >= len(self.registered) + self.extra_subscribers)
+                    and subs >= len(self.registered) + self.extra_subscribers and not unrecorded)
         late = time.monotonic() - self.t_start > self.start_timeout and listening >= self.cfg.min_agents
         missing = [a for a in ids if a not in self.registered]
         why = (f"{len(self.registered)}/{len(ids)} agents registered" + (f" (missing {missing})" if missing else "")
                + f", {listening} listening, {subs}/{len(self.registered) + self.extra_subscribers} subscribers on "
-               f"{self.pub.topic_name}; after start_timeout_s={self.start_timeout:g} a quorum of "
+               f"{self.pub.topic_name}" + (f", agent(s) {unrecorded}'s updates not yet recorded" if unrecorded else "")
+               + f"; after start_timeout_s={self.start_timeout:g} a quorum of "
                f"{self.cfg.min_agents} listening agents is enough")
         return everyone or late, why
 
