@@ -12,10 +12,11 @@ Design choices a user may want to know:
   (fednpg-cg), d*8 (fedppo), plus the line search's scalars: 8 per probe and 16 per
   step length in a trial (a gain and a KL), plus, with observation normalisation, the
   batch's observation moments: as many floats as the round's global carries (``stats=``).
-- A split log is read as one (``traffic.mcap``, ``traffic_001.mcap``, ...); a file cut short
-  by a killed recorder is audited up to its last complete chunk and flagged "truncated".
-- String topics (register, status, metrics) are reported as control traffic, apart.
-- With the fleet's public keys (``keys/`` next to the log, or ``--keys``) every vector message's
+- A log is a rosbag2 bag directory (``traffic/``), a run directory, or a bare .mcap; a bag
+  of several files is read as one. A file cut short by a killed recorder is audited up to its last complete chunk and flagged "truncated".
+- Every other topic (register, status, metrics, /diagnostics, /fednpg/telemetry/*) is reported
+  as control traffic, apart, by its last name (telemetry as one).
+- With the fleet's public keys (``keys/`` of the log's run, or ``--keys``) every vector message's
   signature is verified too (this decodes the payloads): the report counts the verified,
   unsigned and forged ones and names each forgery's claimed and real sender.
 """
@@ -101,6 +102,11 @@ class LogAudit:
         return tot
 
 
+def control_kind(topic: str) -> str:
+    """``/robot_3/fednpg/agent_3/metrics`` -> metrics; every ``/fednpg/telemetry/x`` -> telemetry."""
+    return "telemetry" if "/fednpg/telemetry/" in topic else topic.rsplit("/", 1)[-1]
+
+
 def audit(path: str | Path, verifier: Verifier | None = None) -> LogAudit:
     """Count the traffic of one (possibly split) log; LogError if it has no fednpg traffic."""
     parts = series(path)
@@ -108,7 +114,7 @@ def audit(path: str | Path, verifier: Verifier | None = None) -> LogAudit:
     algos: Counter = Counter()
     for rec in read_log(path, log.truncated):
         if rec.type != VECTOR_TYPE:
-            log.control[rec.topic.rsplit("/", 1)[-1]].add(0, len(rec.data))
+            log.control[control_kind(rec.topic)].add(0, len(rec.data))
             continue
         try:
             layout = cdr_layout(rec.data)
@@ -188,7 +194,7 @@ def table(log: LogAudit) -> str:
               f"theory {theory:,} B, ratio {_ratio(up.payload, theory)}",
               f"downlink total: {down.messages} msgs, payload {down.payload:,} B, wire {down.wire:,} B"]
     if log.control:
-        lines.append("control (String): " + ", ".join(f"{k} {b.messages} msgs {b.wire:,} B"
+        lines.append("control: " + ", ".join(f"{k} {b.messages} msgs {b.wire:,} B"
                                                       for k, b in sorted(log.control.items())))
     if log.unparsed.messages:
         lines.append(f"not fednpg/1: {log.unparsed.messages} msgs, {log.unparsed.wire:,} B")
@@ -196,7 +202,7 @@ def table(log: LogAudit) -> str:
         lines.append("signatures: " + ", ".join(f"{n} {k}" for k, n in sorted(log.signatures.items())))
         lines += [f"  {f}" for f in log.forgeries]
     else:
-        lines.append("signatures: not checked (no keys/ next to the log; pass --keys)")
+        lines.append("signatures: not checked (no keys/ of the log's run; pass --keys)")
     return "\n".join(lines)
 
 

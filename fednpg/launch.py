@@ -68,7 +68,8 @@ def node_params(cfg: RunConfig, out: Path, opts: LaunchOptions) -> tuple[dict, l
     # from params/server.yaml, or fednpg run --resume) continues instead of starting at round 0
     agent = {k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(cfg.agent).items()}
     agents = [{**agent, "agent_id": i, "seed": cfg.seed, "keys_dir": str(node_keys(out, principal(i))),
-               "state_dir": str(out.resolve() / "agents")} for i in range(cfg.agents)]
+               "state_dir": str(out.resolve() / "agents"), "extra_subscribers": int(opts.record)}
+              for i in range(cfg.agents)]
     return server, agents
 
 
@@ -252,13 +253,13 @@ def run(cfg: RunConfig, out: str | Path, opts: LaunchOptions | None = None, prog
 
 
 def recording(out: Path, resume: bool) -> Path:
-    """traffic.mcap, or after a resume the next free traffic.resumeK.mcap (earlier logs are kept)."""
+    """The bag traffic/, or after a resume the next free traffic_resumeK/ (earlier bags are kept)."""
     if not resume:
-        return out / "traffic.mcap"
+        return out / "traffic"
     k = 1
-    while (out / f"traffic.resume{k}.mcap").exists():
+    while (out / f"traffic_resume{k}").exists():
         k += 1
-    return out / f"traffic.resume{k}.mcap"
+    return out / f"traffic_resume{k}"
 
 
 def _interrupt(signum: int, _frame: object) -> None:

@@ -41,7 +41,7 @@ Design choices a user may want to know:
   is verified before anything else, as the nodes do; an unsigned or forged one is injected,
   named with the key that really signed it when that is one of the fleet's.
 - ``delta``, ``eta``, the step rule, the algorithm, ``obs_norm`` and the selection seed come from
-  config.yaml (default: next to the log). admm, fednpg, fednpg-cg and fedppo are all replayed.
+  config.yaml (default: the log's run directory). admm, fednpg, fednpg-cg and fedppo are all replayed.
 """
 from __future__ import annotations
 
@@ -55,7 +55,7 @@ import yaml
 from fednpg_server_node.config import ServerConfig
 from fednpg_server_node.server import FedServer, RoundResult, ServerState
 from msgs_adapter.envelope import AGENT_KINDS, Envelope, EnvelopeError, parse_label
-from msgs_adapter.mcap_io import VECTOR_TYPE, LogError, cdr_layout, read_log, series
+from msgs_adapter.mcap_io import VECTOR_TYPE, LogError, cdr_layout, log_home, read_log
 from msgs_adapter.signing import Verifier
 
 from .config import from_saved
@@ -102,7 +102,7 @@ class Report:
 
 def load_server_config(log: str | Path, config: str | Path | None) -> tuple[ServerConfig, list[int]]:
     """ServerConfig and agent ids from a run's config.yaml (or a flat settings file)."""
-    path = Path(config) if config else series(log)[0].parent / "config.yaml"
+    path = Path(config) if config else log_home(log) / "config.yaml"
     try:
         doc = yaml.safe_load(path.read_text()) or {}
     except (OSError, yaml.YAMLError) as err:
@@ -377,7 +377,7 @@ def main(log: str, config: str | None = None, atol: float = 1e-9, keys: str | No
     verifier = load_verifier(log, keys)
     report = replay(log, cfg, agents, atol, verifier)
     if verifier is None:
-        report.problems.append(Problem(0, "note", "signatures not checked: no keys/ next to the log (pass --keys)",
+        report.problems.append(Problem(0, "note", "signatures not checked: no keys/ of the log's run (pass --keys)",
                                        fatal=False))
     print(summary(report))
     return 0 if report.passed else 1

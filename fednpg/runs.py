@@ -8,7 +8,7 @@ import yaml
 
 from fednpg_server_node.run_log import complete_rows
 from msgs_adapter.checks import ConfigError
-from msgs_adapter.mcap_io import series
+from msgs_adapter.mcap_io import log_home
 from msgs_adapter.signing import Verifier
 
 from .config import RunConfig, from_saved, versions
@@ -45,8 +45,8 @@ def rounds_done(run: str | Path) -> int:
 
 
 def load_verifier(log: str | Path, keys: str | None) -> Verifier | None:
-    """The fleet's public keys: ``keys``, or the run directory's ``keys/`` next to the log."""
-    path = Path(keys) if keys else series(log)[0].parent / "keys"
+    """The fleet's public keys: ``keys``, or the run directory's ``keys/``."""
+    path = Path(keys) if keys else log_home(log) / "keys"
     if not keys and not path.is_dir():
         return None
     return Verifier.load(path)

@@ -94,7 +94,7 @@ def run(d: int, n: int, rounds: int, record: bool, out: Path) -> dict:
     fed = Federation(out, ros_env(fresh_domain()))
     try:
         if record:
-            fed.start("recorder", "msgs_adapter.recorder", args=["--out", str(out / "traffic.mcap")])
+            fed.start("recorder", "msgs_adapter.recorder", args=["--out", str(out / "traffic")])
         for i in range(n):
             fed.start(f"echo_{i}", __file__, args=["--echo-agent", str(i), "--d", str(d)])
         fed.start("server", "fednpg_server_node.node", params)
@@ -125,8 +125,8 @@ def main() -> None:
     env_id = a.env or {4868: "Swimmer-v4", 18438: "Hopper-v4", 727074: "Humanoid-v4"}.get(a.d, "Swimmer-v4")
     with tempfile.TemporaryDirectory(prefix="fednpg-bench-") as tmp:
         res = run(a.d, a.agents, a.rounds, a.record, Path(tmp))
-        if a.record and (Path(tmp) / "traffic.mcap").exists():
-            res["mcap_mb"] = (Path(tmp) / "traffic.mcap").stat().st_size / 1e6
+        if a.record and (Path(tmp) / "traffic").exists():
+            res["mcap_mb"] = sum(p.stat().st_size for p in (Path(tmp) / "traffic").glob("*.mcap")) / 1e6
     compute = compute_per_round(env_id, a.agents, os.cpu_count() or 1)
     res.update(env=env_id, compute_s_per_round=compute, record=a.record,
                overhead_share=res["overhead_s_median"] / (res["overhead_s_median"] + compute))

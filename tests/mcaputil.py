@@ -8,6 +8,9 @@ from typing import Callable, Iterable
 import numpy as np
 import pytest
 from mcap.reader import make_reader
+from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+from rosbags.highlevel import AnyReader
+from rosbags.rosbag2.metadata import parse_qos
 
 pytest.importorskip("rclpy", reason="needs ROS 2 (pip install 'ros-jazzy-rclpy[fastrtps]')")
 
@@ -19,12 +22,13 @@ from fednpg.runs import write_config  # noqa: E402
 from fednpg_server_node.server import FedServer, RoundResult  # noqa: E402
 from msgs_adapter.codec import to_msg  # noqa: E402
 from msgs_adapter.envelope import Envelope, make  # noqa: E402
-from msgs_adapter.mcap_io import SplitWriter, Topic, type_hash  # noqa: E402
+from msgs_adapter.mcap_io import BagWriter, Topic, iter_records, series, type_hash  # noqa: E402
 from msgs_adapter.moments import Moments  # noqa: E402
 from msgs_adapter.signing import Signer, init_keys, principal  # noqa: E402
 
 VEC = "std_msgs/msg/Float64MultiArray"
-QOS = "- history: unknown\n  depth: 0\n  reliability: reliable\n  durability: volatile\n"
+QOS = (Qos(QosHistory.KEEP_ALL, 0, QosReliability.RELIABLE, QosDurability.VOLATILE, QosTime(0, 0), QosTime(0, 0),
+           QosLiveliness.AUTOMATIC, QosTime(0, 0), False),)
 
 
 def vec_topic(name: str) -> Topic:
@@ -62,7 +66,7 @@ def fake_reply(algo: str, b: Envelope, agent: int, rng: np.random.Generator, h: 
 
 def synthetic_run(out: Path, algo: str = "admm", rounds: int = 3, agents: int = 3, d: int = 8,
                   seed: int = 0, drop: frozenset = frozenset(), signed: bool = False, **settings) -> Path:
-    """A run directory with config.yaml and a traffic.mcap made by a real FedServer and
+    """A run directory with config.yaml and a traffic/ bag made by a real FedServer and
     fake agents, in the order a recorder would see it. Agents in ``drop`` (round, agent)
     do not answer that round: the server goes on without them. ``signed``: the run has
     ``keys/`` and every message is signed by its sender, as on a fleet."""
@@ -75,7 +79,7 @@ def synthetic_run(out: Path, algo: str = "admm", rounds: int = 3, agents: int = 
         a = rng.standard_normal((d, d))
         hs.append(a @ a.T + d * np.eye(d))
     srv = FedServer.fresh(cfg.server, list(range(agents)), rng.standard_normal(d), obs_dim=3)
-    w = SplitWriter(out / "traffic.mcap")
+    w = BagWriter(out / "traffic")
     t = [1_000]
     probe = None
 
@@ -106,21 +110,21 @@ def synthetic_run(out: Path, algo: str = "admm", rounds: int = 3, agents: int = 
             b = out_
     put("/fednpg/global", srv.closing())
     w.close()
-    return out / "traffic.mcap"
+    return out / "traffic"
 
 
 def rewrite(src: Path, dst: Path, edit: Callable[[list[tuple]], Iterable[tuple]]) -> Path:
-    """Copy an MCAP file through ``edit`` on its (topic, type, log_time, publish_time, data) list."""
-    with open(src, "rb") as f:
-        reader = make_reader(f)
-        summary = reader.get_summary()
-        meta = {c.topic: c.metadata for c in summary.channels.values()}
-        msgs = [(c.topic, s.name, m.log_time, m.publish_time, m.data) for s, c, m in
-                reader.iter_messages(log_time_order=False)]
-    w = SplitWriter(dst)
+    """Copy a log into the bag ``dst`` through ``edit`` on its (topic, type, log_time,
+    publish_time, data) list."""
+    meta, msgs = {}, []
+    for part in series(src):
+        with open(part, "rb") as f:
+            meta.update({c.topic: c.metadata for c in make_reader(f).get_summary().channels.values()})
+        msgs += [(r.topic, r.type, r.log_time, r.publish_time, r.data) for r in iter_records(part)]
+    w = BagWriter(dst)
     for topic, typ, lt, pt, data in edit(msgs):
-        md = meta.get(topic, {"offered_qos_profiles": QOS, "topic_type_hash": type_hash(typ)})
-        w.write(Topic(topic, typ, md["offered_qos_profiles"], md["topic_type_hash"]), data, lt, pt)
+        qos = tuple(parse_qos(meta[topic]["offered_qos_profiles"])) if topic in meta else QOS
+        w.write(Topic(topic, typ, qos, meta.get(topic, {}).get("topic_type_hash", type_hash(typ))), data, lt, pt)
     w.close()
     return dst
 
@@ -136,17 +140,17 @@ def label_of(data: bytes) -> dict[str, str]:
 
 def independent_count(path: Path) -> tuple[Counter, Counter, Counter]:
     """Per (round, agent): float64 count and CDR bytes of uplink messages; per round: downlink
-    bytes. With the mcap reader and rclpy's deserializer, nothing of the code under test."""
+    bytes. With rosbags' bag reader and rclpy's deserializer, nothing of the code under test."""
     floats, wire, down = Counter(), Counter(), Counter()
-    with open(path, "rb") as f:
-        for schema, channel, m in make_reader(f).iter_messages():
-            if schema.name != VEC:
+    with AnyReader([Path(path)]) as reader:
+        for conn, _t, data in reader.messages():
+            if conn.msgtype != VEC:
                 continue
-            msg, meta = decode(m.data), label_of(m.data)
+            msg, meta = decode(data), label_of(data)
             if "agent" in meta:
                 key = (int(meta["round"]), int(meta["agent"]))
                 floats[key] += len(msg.data)
-                wire[key] += len(m.data)
+                wire[key] += len(data)
             else:
-                down[int(meta["round"])] += len(m.data)
+                down[int(meta["round"])] += len(data)
     return floats, wire, down

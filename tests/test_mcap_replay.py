@@ -12,6 +12,7 @@ from fednpg.replay import load_server_config, replay, summary
 from fednpg.runs import load_verifier
 from msgs_adapter.codec import from_cdr
 from msgs_adapter.envelope import make
+from msgs_adapter.mcap_io import read_log
 
 D = 8
 
@@ -82,7 +83,7 @@ def test_replay_re_decides_the_line_search(tmp_path):
 
 
 def tamper(tmp_path, log, edit):
-    bad = tmp_path / "bad" / "traffic.mcap"
+    bad = tmp_path / "bad" / "traffic"
     bad.parent.mkdir(exist_ok=True)
     (bad.parent / "config.yaml").write_text((log.parent / "config.yaml").read_text())
     return rewrite(log, bad, edit)
@@ -197,10 +198,7 @@ def test_wrong_config_diverges(tmp_path):
 
 
 def _messages(log):
-    from mcap.reader import make_reader
-    with open(log, "rb") as f:
-        return [(c.topic, s.name, m.log_time, m.publish_time, m.data)
-                for s, c, m in make_reader(f).iter_messages(log_time_order=False)]
+    return [(r.topic, r.type, r.log_time, r.publish_time, r.data) for r in read_log(log)]
 
 
 def test_a_log_that_starts_after_round_1_passes_under_selection(tmp_path):

@@ -3,17 +3,21 @@ tampered copies fail, the file is a valid rosbag2-style MCAP, and a SIGKILLed or
 SIGTERMed recorder leaves readable files."""
 from __future__ import annotations
 
+import json
 import signal
+from collections import Counter
 import subprocess
 import sys
 
 import numpy as np
 import pytest
 
-from rosutil import fresh_domain, wait_for  # noqa: I001  (skips without rclpy)
+from rosutil import fresh_domain, metrics_rows, wait_for  # noqa: I001  (skips without rclpy)
 from mcaputil import VEC, cdr, decode, independent_count, label_of, rewrite
 
 from mcap.reader import make_reader
+from rosbags.highlevel import AnyReader
+from rosbags.interfaces import QosDurability, QosHistory, QosReliability
 from mcap_ros2.decoder import DecoderFactory
 
 from fednpg import cli
@@ -22,7 +26,8 @@ from fednpg.config import from_dict
 from fednpg.launch import LaunchOptions, ros_env, run
 from msgs_adapter.codec import from_cdr
 from msgs_adapter.envelope import make
-from msgs_adapter.mcap_io import LogError, cdr_layout, iter_records, series
+from msgs_adapter.mcap_io import LogError, cdr_layout, read_log, series
+from msgs_adapter.telemetry import ROUND_NUMBERS
 
 pytestmark = pytest.mark.ros
 RUN = {"env": "Swimmer-v4", "agents": 3, "iterations": 5, "steps": 300, "hidden": [64, 64], "seed": 3,
@@ -34,7 +39,7 @@ def recorded(tmp_path_factory):
     out = tmp_path_factory.mktemp("fed") / "run"
     opts = LaunchOptions(record=True, namespaces=True, round_timeout_s=60, domain_id=fresh_domain())
     assert run(from_dict(RUN), out, opts, progress=False) == 0
-    return out / "traffic.mcap"
+    return out / "traffic"
 
 
 def test_audit_counts_2d_per_agent_per_round(recorded):
@@ -53,7 +58,7 @@ def test_audit_counts_2d_per_agent_per_round(recorded):
     assert up.floats == sum(floats.values()) == 15 * per_round and up.payload == theory
     assert up.wire == sum(wire.values()) and a.downlink_total().wire == sum(down.values())
     assert {(k, ag): b.wire for k, r in a.rounds.items() for ag, b in r.agents.items()} == dict(wire)
-    assert set(a.control) == {"metrics", "register", "status"}
+    assert set(a.control) == {"metrics", "register", "status", "diagnostics", "telemetry"}
 
 
 def test_replay_passes(recorded, capsys):
@@ -64,7 +69,7 @@ def test_replay_passes(recorded, capsys):
 
 
 def _tamper(recorded, tmp_path, edit):
-    bad = tmp_path / "traffic.mcap"
+    bad = tmp_path / "traffic"
     (tmp_path / "config.yaml").write_text((recorded.parent / "config.yaml").read_text())
     return rewrite(recorded, bad, edit)
 
@@ -114,23 +119,73 @@ def test_tampered_copy_fails_and_names_round(recorded, tmp_path, capsys, edit, w
 
 
 def test_recorded_file_validates_and_decodes(recorded):
-    with open(recorded, "rb") as f:
+    (part,) = series(recorded)
+    with open(part, "rb") as f:
         reader = make_reader(f, validate_crcs=True, decoder_factories=[DecoderFactory()])
         assert reader.get_header().profile == "ros2"
         summary = reader.get_summary()
         n = sum(1 for _ in reader.iter_messages())
-        topics = {c.topic for c in summary.channels.values()}
         small = next(d for _, c, _m, d in reader.iter_decoded_messages(topics=["/fednpg/global"]))
         raw = next(m.data for _, c, m in reader.iter_messages(topics=["/fednpg/global"]))
     assert summary.statistics.message_count == n > 0 and summary.chunk_indexes
-    assert {"/robot_0/fednpg/agent_0/update", "/robot_2/fednpg/agent_2/metrics", "/fednpg/global",
-            "/fednpg/register", "/fednpg/status"} <= topics
     for c in summary.channels.values():
         assert c.message_encoding == "cdr" and c.metadata["topic_type_hash"].startswith("RIHS01_")
-        assert "reliability: reliable" in c.metadata["offered_qos_profiles"]
     assert summary.schemas[next(iter(summary.channels.values())).schema_id].encoding == "ros2msg"
     ref = decode(raw)
     assert small.layout.dim[0].label == ref.layout.dim[0].label and list(small.data) == list(ref.data)
+
+
+def test_recording_is_a_rosbag2_bag(recorded):
+    """The bag directory as rosbags' AnyReader (the reader of ros2 bag's format outside ROS) sees
+    it: every topic with its type, count and publishers' QoS, every message deserialised."""
+    with AnyReader([recorded]) as reader:
+        conns = {c.topic: c for c in reader.connections}
+        counts: Counter = Counter()
+        for conn, _t, raw in reader.messages():
+            msg = reader.deserialize(raw, conn.msgtype)
+            counts[conn.topic] += 1
+            if conn.msgtype == VEC:
+                assert msg.layout.dim[0].label.startswith("fednpg/1 kind=")
+            elif conn.msgtype == "std_msgs/msg/String":
+                assert isinstance(json.loads(msg.data), dict)
+    a = audit(recorded)
+    assert {"/robot_0/fednpg/agent_0/update", "/robot_2/fednpg/agent_2/metrics", "/fednpg/global",
+            "/fednpg/register", "/fednpg/status"} <= set(conns)
+    assert {c.msgcount for c in conns.values()} and all(conns[t].msgcount == counts[t] for t in conns)
+    assert counts["/fednpg/global"] == sum(r.downlink[k].messages for r in a.rounds.values() for k in r.downlink)
+    assert counts["/robot_1/fednpg/agent_1/update"] == sum(r.agents[1].messages for r in a.rounds.values() if 1 in r.agents)
+    assert {conns[t].msgtype for t in conns} == {VEC, "std_msgs/msg/String", "std_msgs/msg/Float64",
+                                                 "diagnostic_msgs/msg/DiagnosticArray"}
+    for topic, conn in conns.items():
+        profiles = conn.ext.offered_qos_profiles
+        assert profiles and all(q.reliability == QosReliability.RELIABLE for q in profiles), topic
+        latched = topic in ("/fednpg/register", "/fednpg/status")
+        assert all((q.durability == QosDurability.TRANSIENT_LOCAL) == latched for q in profiles), topic
+        assert all(q.history == QosHistory.UNKNOWN for q in profiles), topic  # not discovered, as in rosbag2
+
+
+def test_telemetry_is_typed_and_recorded(recorded):
+    """Foxglove plots the bag: each round's numbers as Float64 (equal to metrics.csv), and every
+    node's health on /diagnostics, the server's last status naming the last round."""
+    with AnyReader([recorded]) as reader:
+        numbers = {c.topic.rsplit("/", 1)[-1]: [reader.deserialize(raw, c.msgtype).data
+                                                for _, _t, raw in reader.messages(connections=[c])]
+                   for c in reader.connections if c.topic.startswith("/fednpg/telemetry/")}
+        diag = [reader.deserialize(raw, c.msgtype) for c in reader.connections if c.topic == "/diagnostics"
+                for _, _t, raw in reader.messages(connections=[c])]
+    rows = metrics_rows(recorded.parent)
+    assert set(numbers) == set(ROUND_NUMBERS) and numbers["round"] == [1, 2, 3, 4, 5]
+    for column in ("mean_return", "uplink_bytes_per_agent", "kl", "participants"):
+        assert np.allclose(numbers[column], [float(r[column] or "nan") for r in rows], equal_nan=True), column
+    statuses = [s for m in diag for s in m.status]
+    by_node: dict[str, list] = {}
+    for st in statuses:
+        by_node.setdefault(st.name, []).append(st)
+    assert {"/fednpg_server", "/robot_0/fednpg_agent", "/robot_1/fednpg_agent", "/robot_2/fednpg_agent"} <= set(by_node)
+    last = by_node["/fednpg_server"][-1]
+    assert last.message.startswith("round 5/5: return") and dict((v.key, v.value) for v in last.values)["round"] == "5"
+    agent = by_node["/robot_1/fednpg_agent"][-1]
+    assert agent.hardware_id == "agent_1" and "of round 5" in agent.message and agent.level == 0  # OK
 
 
 # ---- a recorder process beside a small test publisher --------------------------------
@@ -176,7 +231,7 @@ class Fleet:
 
 
 def test_sigkilled_recorder_file_is_audited_to_its_last_chunk(tmp_path):
-    out = tmp_path / "traffic.mcap"
+    out = tmp_path / "traffic"
     fleet = Fleet(out)
     try:
         for k in (1, 2, 3):
@@ -188,17 +243,17 @@ def test_sigkilled_recorder_file_is_audited_to_its_last_chunk(tmp_path):
     finally:
         fleet.close()
     a = audit(out)
-    assert a.truncated == [str(out)]
+    assert a.truncated == [str(out / "traffic_0.mcap")]
     assert {1, 2, 3} <= set(a.rounds) <= {1, 2, 3, 4}
     for k in (1, 2, 3):
         assert a.rounds[k].agents[7].floats == 100 and a.rounds[k].downlink["global"].floats == 100
     assert all(r.agents[7].floats in (0, 100) for r in a.rounds.values())
-    records = list(iter_records(out))
+    records = list(read_log(out))
     assert [from_cdr(r.data).rows[0][0] for r in records if "agent_7" in r.topic][:3] == [1.0, 2.0, 3.0]
 
 
 def test_sigterm_closes_split_parts_cleanly(tmp_path):
-    out = tmp_path / "traffic.mcap"
+    out = tmp_path / "traffic"
     fleet = Fleet(out, "--split-rounds", "2", "--compression", "lz4")
     try:
         for k in range(1, 6):
@@ -211,7 +266,7 @@ def test_sigterm_closes_split_parts_cleanly(tmp_path):
         fleet.close()
     assert fleet.proc.returncode == 0 and "Traceback" not in output, output
     parts = series(out)
-    assert [p.name for p in parts] == ["traffic.mcap", "traffic_001.mcap", "traffic_002.mcap"]
+    assert [p.name for p in parts] == ["traffic_0.mcap", "traffic_1.mcap", "traffic_2.mcap"]
     globals_per_part = []  # a part starts at the broadcast of round 1, 3, 5; the done one stays
     for p in parts:
         with open(p, "rb") as f:
@@ -229,7 +284,7 @@ def test_sigterm_closes_split_parts_cleanly(tmp_path):
 def test_sigint_drains_what_dds_already_delivered(tmp_path):
     """Messages acknowledged to the publishers but not yet written must not be lost at Ctrl-C."""
     import rclpy
-    out = tmp_path / "traffic.mcap"
+    out = tmp_path / "traffic"
     fleet = Fleet(out)
     try:
         for k in range(1, 21):

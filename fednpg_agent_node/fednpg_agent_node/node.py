@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import sys
+import time
 from pathlib import Path
 
 from msgs_adapter.dds_env import apply_large_message_profile
@@ -25,12 +26,16 @@ from msgs_adapter.codec import from_msg, to_msg  # noqa: E402
 from msgs_adapter.envelope import EnvelopeError  # noqa: E402
 from msgs_adapter.node_main import guarded, keys, run_node  # noqa: E402
 from msgs_adapter.signing import SERVER, principal  # noqa: E402
+from msgs_adapter.telemetry import OK, WARN, Telemetry  # noqa: E402
 from msgs_adapter.throttle import RateLimitedLog  # noqa: E402
 
 from .agent import FedAgent, limit_threads  # noqa: E402
 from .config import AgentConfig, task_defaults  # noqa: E402
 from .state_io import StateRing  # noqa: E402
 from .state_io import load as load_state  # noqa: E402
+
+WARN_S = 10.0  # how long a refused broadcast keeps the agent's health at WARN
+MATCH_TIMEOUT_S = 10.0  # the longest the first reply waits for its subscribers to match
 
 
 class AgentNode(Node):
@@ -43,6 +48,7 @@ class AgentNode(Node):
         self.declare_parameter("keys_dir", "")
         self.declare_parameter("allow_unsigned", False)
         self.declare_parameter("state_dir", "")
+        self.declare_parameter("extra_subscribers", 0)
         agent_id = self.get_parameter("agent_id").value
         seed = self.get_parameter("seed").value
         if agent_id < 0 or seed < 0:
@@ -63,6 +69,9 @@ class AgentNode(Node):
                 "metrics_topic": self.metrics.topic_name, "node": self.get_fully_qualified_name()}
         self.register.publish(String(data=json.dumps(self.signer.sign_registration(info) if self.signer else info)))
         self.done = False
+        self.answered: tuple[int, str] | None = None  # (round, kind) of the last reply
+        self.ignored, self.ignored_at = 0, -1e9       # broadcasts refused (forged, malformed, old), and when
+        self.telemetry = Telemetry(self, self._health, hardware_id=f"agent_{agent_id}")
         self.get_logger().info(f"agent {agent_id}: {self.agent.cfg.env_id} {self.agent.cfg.algo} d={self.agent.d}, "
                                f"publishing on {self.pub.topic_name}")
 
@@ -97,6 +106,31 @@ class AgentNode(Node):
             self.get_logger().error(f"agent {self.agent.id}: no usable saved state before round {rnd}: starting "
                                     f"afresh (lambda_i = 0)")
 
+    def _await_listeners(self, timeout_s: float = MATCH_TIMEOUT_S) -> None:
+        """Before the first reply: wait until the server and ``extra_subscribers`` others (the
+        recorder) are matched with the update publisher. The graph shows a subscription before
+        this writer has matched it, and a VOLATILE sample published in between is lost to it:
+        a recording once missed an agent's every update of a fast run that way."""
+        want = 1 + self.get_parameter("extra_subscribers").value
+        end = time.monotonic() + timeout_s
+        while self.pub.get_subscription_count() < want and time.monotonic() < end:
+            time.sleep(0.01)  # matching happens in DDS's threads, not in this executor
+        if self.pub.get_subscription_count() < want:
+            self.get_logger().warning(f"first reply sent with {self.pub.get_subscription_count()} of {want} "
+                                      f"subscribers matched after {timeout_s:g} s")
+
+    def _health(self) -> tuple[bytes, str, dict]:
+        """OK while it answers; WARN for WARN_S after it refused a broadcast (forged, malformed, old)."""
+        rep = self.agent.report
+        values = {"agent": self.agent.id, "round": self.agent.heard, "ignored_broadcasts": self.ignored,
+                  "last_batch_return": sum(rep.episode_returns) / len(rep.episode_returns)
+                  if rep is not None and rep.episode_returns else "n/a",
+                  "state_saved": self.ring is not None}
+        what = (f"answered {self.answered[1]} of round {self.answered[0]}" if self.answered
+                else "waiting for the server's first broadcast")
+        recent = time.monotonic() - self.ignored_at < WARN_S
+        return (WARN if recent else OK), what + (f"; {self.ignored} broadcast(s) refused so far" if recent else ""), values
+
     def close(self) -> None:
         self.pub.wait_for_all_acked(rclpy.duration.Duration(seconds=10))
 
@@ -106,6 +140,7 @@ class AgentNode(Node):
             env = from_msg(msg)
             forged = self.verifier.check(env) if self.verifier else None
             if forged:  # before anything is acted on: a forged done=1 once stopped every agent
+                self.ignored, self.ignored_at = self.ignored + 1, time.monotonic()
                 self.throttled.say(forged.split(":")[0], f"ignored broadcast: {forged}")
                 return
             if env.extra.get("done") == "1" and env.round > self.agent.heard:  # an old done is a replay
@@ -116,10 +151,15 @@ class AgentNode(Node):
                 self._restore(env.round)
             reply = self.agent.handle(env)
         except EnvelopeError as err:
+            self.ignored, self.ignored_at = self.ignored + 1, time.monotonic()
             self.throttled.say("ignored", f"ignored broadcast: {err}")
             return
         if reply is not None:
+            if self.answered is None:
+                self._await_listeners()
             self.pub.publish(to_msg(self.signer.sign(reply) if self.signer else reply))
+            self.answered = (env.round, env.kind)
+            self.telemetry.report()
         if self.ring is not None and (reply is not None or env.kind == "global"):
             # after the reply is out (durability never delays a round); a global this agent was
             # not selected for still moved its dual variable

@@ -31,6 +31,7 @@ from msgs_adapter.codec import from_cdr, to_msg  # noqa: E402
 from msgs_adapter.envelope import EnvelopeError  # noqa: E402
 from msgs_adapter.node_main import guarded, keys, run_node  # noqa: E402
 from msgs_adapter.signing import SERVER, principal  # noqa: E402
+from msgs_adapter.telemetry import OK, ROUND_NUMBERS, WARN, Telemetry  # noqa: E402
 
 from . import checkpoint  # noqa: E402
 from .config import ServerConfig  # noqa: E402
@@ -76,6 +77,8 @@ class ServerNode(Node):
         self.opened = False      # a round was opened by this process: later ones wait for nobody
         self.last_wait_log = self.t_start
         self.done = False
+        self.health = (OK, f"starting: waiting for {len(self.server.agent_ids)} agents", {})
+        self.telemetry = Telemetry(self, lambda: self.health, ROUND_NUMBERS)
         self.create_timer(0.02, self._tick)
 
     def _params(self) -> dict:
@@ -184,6 +187,7 @@ class ServerNode(Node):
         if now - self.last_wait_log >= WAIT_LOG_S:
             self.last_wait_log = now
             self.get_logger().info(f"waiting to {why}")
+            self.health = (WARN, f"waiting to {why}", self.health[2])
 
     @guarded
     def _tick(self) -> None:
@@ -209,7 +213,8 @@ class ServerNode(Node):
             self._broadcast(self.server.broadcast)
         elif isinstance(out, RoundResult):
             row = self.recorder.record(out, self.server)
-            self.progress.show(row)
+            self.get_logger().info(self.progress.line(row))
+            self._report(row, out)
             self._publish_status()
             self._tick()  # open the next round now, not at the next timer tick
         else:
@@ -218,6 +223,17 @@ class ServerNode(Node):
     def _broadcast(self, env) -> None:
         self.pub.publish(to_msg(self.signer.sign(env) if self.signer else env))
         self.deadline = time.monotonic() + self.timeout
+
+    def _report(self, row: dict, res: RoundResult) -> None:
+        """The round's numbers and health: WARN when an agent was left out or a message refused."""
+        short = sorted(set(self.server.selected) - set(res.participants))
+        rejected = int(row["rejected"]) - int(self.health[2].get("rejected", 0))
+        level = WARN if short or rejected else OK
+        message = (f"round {row['round']}/{self.iterations}: return {row['mean_return'] or 'n/a'}, "
+                   f"{len(res.participants)} agents" + (f", no answer from {short}" if short else "")
+                   + (f", {rejected} message(s) refused" if rejected else ""))
+        self.health = (level, message, {k: row[k] for k in ROUND_NUMBERS})
+        self.telemetry.publish_row(row)
 
     def _publish_status(self) -> None:
         st = self.server.state

@@ -111,14 +111,17 @@ class Progress:
         self.t0 = time.perf_counter()
 
     def show(self, row: dict) -> None:
+        print(self.line(row), file=self.stream, flush=True)
+
+    def line(self, row: dict) -> str:
         k = int(row["round"])
         el = time.perf_counter() - self.t0
         done = max(k - self.start, 1)
         left = el / done * (self.total - k)
         ret = row["mean_return"]
         ret_s = f"{float(ret):9.2f}" if ret != "" else "      n/a"
-        print(f"round {k:>4}/{self.total}  return {ret_s}  uplink {_bytes(float(row['uplink_bytes_per_agent']))}/agent"
-              f"  {el / done:6.2f} s/round  left {_clock(left)}", file=self.stream, flush=True)
+        return (f"round {k:>4}/{self.total}  return {ret_s}  uplink {_bytes(float(row['uplink_bytes_per_agent']))}/agent"
+                f"  {el / done:6.2f} s/round  left {_clock(left)}")
 
 
 def _bytes(n: float) -> str:

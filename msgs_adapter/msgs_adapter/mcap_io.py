@@ -1,17 +1,25 @@
-"""MCAP files of fednpg traffic: rosbag2-style writing, crash-tolerant reading, CDR peeking.
+"""rosbag2 bags of fednpg traffic: writing, crash-tolerant reading, CDR peeking.
 
-No rclpy import, so ``fednpg audit`` works on any machine with numpy and ``mcap``.
+No rclpy import, so ``fednpg audit`` works on any machine with numpy, ``mcap`` and ``rosbags``.
 
 Design choices a user may want to know:
-- Files are what rosbag2's MCAP plugin writes: profile ``ros2``, one ``ros2msg`` schema
-  per type with the full .msg text and its dependencies, message encoding ``cdr``, channel
-  metadata ``offered_qos_profiles`` and ``topic_type_hash``, and on close a ``rosbag2``
-  metadata record (``serialized_metadata``, bag metadata version 9) as Jazzy writes it.
-- The .msg text comes from the installed share directory of the message package
-  (``$AMENT_PREFIX_PATH`` or ``<sys.prefix>/share``); a type without one gets an empty
-  schema of encoding ``unknown``, as rosbag2 does.
-- A split log is ``traffic.mcap``, ``traffic_001.mcap``, ...; every reader here takes the
-  first name and reads the whole series, each part being a complete MCAP file of its own.
+- A recording is a rosbag2 bag directory as ``ros2 bag record -s mcap`` writes it:
+  ``traffic/metadata.yaml`` (bag metadata version 9, QoS profiles as YAML sequences) and
+  ``traffic/traffic_0.mcap``, ``traffic_1.mcap``, ... So ``ros2 bag info``, ``ros2 bag play``,
+  ``rosbags``' AnyReader and Foxglove open it as they open any bag.
+- Each .mcap is what rosbag2's MCAP plugin writes: profile ``ros2``, one ``ros2msg`` schema per
+  type with its full definition, message encoding ``cdr``, channel metadata
+  ``offered_qos_profiles`` and ``topic_type_hash``, and on close a ``rosbag2`` metadata record.
+- Definitions, RIHS01 hashes and the v9 QoS layout come from ``rosbags`` (its Jazzy typestore
+  and metadata dumper), not from hand-built YAML. The MCAP records themselves are written with
+  the ``mcap`` library rather than ``rosbags.rosbag2.Writer``: that writer keeps a whole chunk in
+  memory until it fills, cannot finish one on demand, splits no files and drops the publish time
+  and sequence number; a recorder must lose at most a second of traffic to a SIGKILL.
+- ``metadata.yaml`` is rewritten (atomically) at every flush, so the bag a killed recorder
+  leaves still lists every part with the counts of what reached the disk.
+- Readers take the bag directory, a run directory (its ``traffic/`` bag), or a bare .mcap;
+  a bag's first file stands for the whole bag. The pre-bag layout (``traffic.mcap``,
+  ``traffic_001.mcap``, ...) of older runs is still read.
 - ``iter_records`` reads through the summary when there is one and streams the file
   otherwise, stopping cleanly at the last complete record: a recorder killed with SIGKILL
   loses only its unfinished chunk (and the recorder finishes a chunk every second).
@@ -21,13 +29,12 @@ Design choices a user may want to know:
 """
 from __future__ import annotations
 
-import json
 import os
 import re
 import struct
-import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
 from typing import Iterator, NamedTuple
 
@@ -38,14 +45,17 @@ from mcap.reader import SeekingReader
 from mcap.records import Channel, Message, Schema
 from mcap.stream_reader import CRCValidationError, StreamReader
 from mcap.writer import CompressionType, Writer
+from rosbags.interfaces import Qos
+from rosbags.rosbag2.metadata import dump_qos_v9
+from rosbags.typesys import Stores, get_typestore
+from rosbags.typesys.base import TypesysError
+from rosbags.typesys.store import Typestore
 
 COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
-PRIMITIVES = {"bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16",
-              "int32", "uint32", "int64", "uint64", "string", "wstring"}
-_FIELD_TYPE = re.compile(r"(?:^|\n)\s*([a-zA-Z0-9_/]+)(?:\[[^\]]*\])?\s+")
-_SPLIT = re.compile(r"_(\d{3,})$")
+_SPLIT = re.compile(r"_(\d{3,})$")  # a part of the pre-bag layout: traffic_001.mcap
 MAGIC = b"\x89MCAP0\r\n"
 VECTOR_TYPE = "std_msgs/msg/Float64MultiArray"  # the type of every fednpg/1 message
+BAG_METADATA = "metadata.yaml"
 
 
 class LogError(ValueError):
@@ -53,100 +63,94 @@ class LogError(ValueError):
 
 
 # ---- message definitions ------------------------------------------------------------
-def _share_dirs() -> list[Path]:
-    prefixes = [p for p in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
-    return [Path(p) / "share" for p in prefixes] + [Path(sys.prefix) / "share"]
-
-
-def _interface_file(type_name: str, suffix: str) -> Path | None:
-    """``std_msgs/msg/String`` or ``std_msgs/String`` -> its installed .msg/.json file."""
-    parts = type_name.split("/")
-    pkg, sub, name = (parts[0], "msg", parts[1]) if len(parts) == 2 else parts
-    for share in _share_dirs():
-        path = share / pkg / sub / f"{name}{suffix}"
-        if path.is_file():
-            return path
-    return None
+@lru_cache(maxsize=1)
+def typestore() -> Typestore:
+    """Jazzy's message types (std_msgs, diagnostic_msgs, ...), as rosbags ships them."""
+    return get_typestore(Stores.ROS2_JAZZY)
 
 
 def message_definition(type_name: str) -> tuple[str, str]:
-    """(encoding, text) of a type's full definition, laid out as rosbag2 does.
-
-    The type's own .msg text, then each dependency not yet written (sorted, depth first)
-    after a line of 80 '=' and ``MSG: pkg/Type``.
-    """
-    seen: set[str] = set()
-
-    def text_of(name: str) -> str:
-        path = _interface_file(name, ".msg")
-        if path is None:
-            raise FileNotFoundError(name)
-        text = path.read_text()
-        pkg = name.split("/")[0]
-        deps = sorted({t if "/" in t else f"{pkg}/{t}" for t in _FIELD_TYPE.findall(text) if t not in PRIMITIVES})
-        for dep in deps:
-            if dep not in seen:
-                seen.add(dep)
-                text += "\n" + "=" * 80 + f"\nMSG: {dep}\n" + text_of(dep)
-        return text
-
+    """(encoding, text) of a type's full definition as rosbag2 lays it out (dependencies
+    after a line of 80 '='); ("unknown", "") for a type Jazzy does not define, as rosbag2 does."""
     try:
-        return "ros2msg", text_of(type_name)
-    except FileNotFoundError:
+        return "ros2msg", typestore().generate_msgdef(type_name, ros_version=2)[0]
+    except TypesysError:
         return "unknown", ""
 
 
 def type_hash(type_name: str) -> str:
-    """RIHS01 hash of a type from its installed .json description ("" if not installed)."""
-    path = _interface_file(type_name, ".json")
-    if path is None:
+    """RIHS01 hash of a type ("" if Jazzy does not define it)."""
+    try:
+        return typestore().hash_rihs01(type_name)
+    except (KeyError, TypesysError):
         return ""
-    for entry in json.loads(path.read_text()).get("type_hashes", []):
-        if entry.get("type_name") == type_name:
-            return entry.get("hash_string", "")
-    return ""
 
 
 # ---- writing ------------------------------------------------------------------------
 @dataclass(frozen=True)
 class Topic:
     name: str
-    type: str                  # e.g. std_msgs/msg/Float64MultiArray
-    offered_qos: str           # YAML list, as rosbag2 writes it
+    type: str                        # e.g. std_msgs/msg/Float64MultiArray
+    offered_qos: tuple[Qos, ...] = ()  # the publishers' profiles
     type_hash: str = ""
 
 
-def split_name(base: Path, index: int) -> Path:
-    return base if index == 0 else base.with_name(f"{base.stem}_{index:03d}{base.suffix}")
+@dataclass
+class _Part:
+    """What one .mcap of a bag holds, for the bag's metadata."""
+    path: Path
+    counts: dict[str, int] = field(default_factory=dict)
+    t_first: int | None = None
+    t_last: int = 0
+
+    def add(self, topic: str, log_time: int) -> None:
+        self.counts[topic] = self.counts.get(topic, 0) + 1
+        self.t_first = log_time if self.t_first is None else min(self.t_first, log_time)
+        self.t_last = max(self.t_last, log_time)
+
+    def file_info(self) -> dict:
+        start = self.t_first or 0
+        return {"path": self.path.name, "starting_time": {"nanoseconds_since_epoch": start},
+                "duration": {"nanoseconds": self.t_last - start if self.t_first is not None else 0},
+                "message_count": sum(self.counts.values())}
 
 
-class SplitWriter:
-    """MCAP writer that starts ``base_001.mcap``, ... on ``rotate()``; each part complete."""
+def part_name(bag: Path, index: int) -> Path:
+    return bag / f"{bag.name}_{index}.mcap"
 
-    def __init__(self, base: str | Path, compression: str = "zstd", chunk_size: int = 1 << 20):
+
+class BagWriter:
+    """A rosbag2 bag directory; ``rotate()`` starts the next ``<name>_K.mcap``, each complete."""
+
+    def __init__(self, bag: str | Path, compression: str = "zstd", chunk_size: int = 1 << 20):
         if compression not in COMPRESSION:
             raise LogError(f"compression must be one of {', '.join(COMPRESSION)}, got {compression!r}")
-        self.base, self.compression, self.chunk_size = Path(base), compression, chunk_size
-        self.base.parent.mkdir(parents=True, exist_ok=True)
-        self.index = -1
-        self.paths: list[Path] = []
+        self.bag, self.compression, self.chunk_size = Path(bag), compression, chunk_size
+        if self.bag.suffix == ".mcap":
+            raise LogError(f"a bag is a directory: give {self.bag.with_suffix('')}, not {self.bag}")
+        if self.bag.exists() and any(self.bag.iterdir()):
+            raise LogError(f"{self.bag} exists already and is not empty; not overwriting a recording")
+        self.bag.mkdir(parents=True, exist_ok=True)
+        self.parts: list[_Part] = []
+        self.topics: dict[str, Topic] = {}
         self._open_next()
 
+    @property
+    def paths(self) -> list[Path]:
+        return [p.path for p in self.parts]
+
     def _open_next(self) -> None:
-        self.index += 1
-        path = split_name(self.base, self.index)
-        self.paths.append(path)
-        self._file = open(path, "wb")
+        self.parts.append(_Part(part_name(self.bag, len(self.parts))))
+        self._file = open(self.parts[-1].path, "wb")
         self._writer = Writer(self._file, chunk_size=self.chunk_size, compression=COMPRESSION[self.compression])
         self._writer.start(profile="ros2", library="fednpg_recorder (python mcap)")
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
-        self._topics: dict[str, Topic] = {}
-        self._counts: dict[str, int] = {}
-        self._t_first, self._t_last = None, 0
+        self._write_metadata()
 
     @property
     def bytes_written(self) -> int:
+        """Bytes of the open part."""
         return self._file.tell()
 
     def write(self, topic: Topic, data: bytes, log_time: int, publish_time: int, sequence: int = 0) -> None:
@@ -155,23 +159,26 @@ class SplitWriter:
         if cid is None:
             cid = self._register(topic)
         self._writer.add_message(cid, log_time=log_time, data=data, publish_time=publish_time, sequence=sequence)
-        self._counts[topic.name] += 1
-        self._t_first = log_time if self._t_first is None else min(self._t_first, log_time)
-        self._t_last = max(self._t_last, log_time)
+        self.parts[-1].add(topic.name, log_time)
 
     def _register(self, topic: Topic) -> int:
         sid = self._schemas.get(topic.type)
         if sid is None:
             encoding, text = message_definition(topic.type)
             sid = self._schemas[topic.type] = self._writer.register_schema(topic.type, encoding, text.encode())
-        metadata = {"offered_qos_profiles": topic.offered_qos, "topic_type_hash": topic.type_hash}
+        qos = yaml.safe_dump(dump_qos_v9(list(topic.offered_qos)), sort_keys=False) if topic.offered_qos else ""
+        metadata = {"offered_qos_profiles": qos, "topic_type_hash": topic.type_hash}
         cid = self._channels[topic.name] = self._writer.register_channel(topic.name, "cdr", sid, metadata)
-        self._topics[topic.name], self._counts[topic.name] = topic, 0
+        self.topics.setdefault(topic.name, topic)
+        self.parts[-1].counts.setdefault(topic.name, 0)
         return cid
 
     def flush(self) -> None:
-        """Finish the open chunk and hand it to the OS: it survives a SIGKILL from now on."""
+        """Finish the open chunk and hand it to the OS, and the bag's metadata with it: both
+        survive a SIGKILL from now on."""
         self._writer.flush()
+        self._file.flush()
+        self._write_metadata()
 
     def rotate(self) -> Path:
         """Close this part and start the next; topics are registered again on first use."""
@@ -181,30 +188,39 @@ class SplitWriter:
 
     def close(self) -> list[Path]:
         self._close_part()
+        self._write_metadata()
         return self.paths
 
     def _close_part(self) -> None:
-        self._writer.add_metadata("rosbag2", {"serialized_metadata": self._bag_metadata()})
+        self._writer.add_metadata("rosbag2", {"serialized_metadata": yaml.safe_dump(self._info(), sort_keys=False)})
         self._writer.finish()
         self._file.close()
 
-    def _bag_metadata(self) -> str:
-        """rosbag2's BagMetadata (version 9) of this part, so ``ros2 bag info`` reads the QoS right."""
-        start = self._t_first or time.time_ns()
-        ns = lambda v: {"nanoseconds": int(v)}  # noqa: E731
+    def _info(self) -> dict:
+        """rosbag2's BagMetadata (version 9) of the bag so far."""
+        counts: dict[str, int] = {}
+        for part in self.parts:
+            for name, n in part.counts.items():
+                counts[name] = counts.get(name, 0) + n
+        starts = [p.t_first for p in self.parts if p.t_first is not None]
+        start, end = (min(starts), max(p.t_last for p in self.parts)) if starts else (time.time_ns(), None)
         topics = [{"topic_metadata": {"name": t.name, "type": t.type, "serialization_format": "cdr",
-                                      "offered_qos_profiles": t.offered_qos, "type_description_hash": t.type_hash},
-                   "message_count": self._counts[t.name]} for t in self._topics.values()]
-        name = self.paths[-1].name
-        count = sum(self._counts.values())
-        doc = {"version": 9, "storage_identifier": "mcap", "duration": ns(self._t_last - start if count else 0),
-               "starting_time": {"nanoseconds_since_epoch": int(start)}, "message_count": count,
-               "topics_with_message_count": topics, "compression_format": "", "compression_mode": "",
-               "relative_file_paths": [name],
-               "files": [{"path": name, "starting_time": {"nanoseconds_since_epoch": int(start)},
-                          "duration": ns(self._t_last - start if count else 0), "message_count": count}],
-               "custom_data": {}, "ros_distro": os.environ.get("ROS_DISTRO", "jazzy")}
-        return yaml.safe_dump(doc, sort_keys=False)
+                                      "offered_qos_profiles": dump_qos_v9(list(t.offered_qos)),
+                                      "type_description_hash": t.type_hash},
+                   "message_count": counts.get(t.name, 0)} for t in self.topics.values()]
+        return {"version": 9, "storage_identifier": "mcap",
+                "duration": {"nanoseconds": end - start if end is not None else 0},
+                "starting_time": {"nanoseconds_since_epoch": start}, "message_count": sum(counts.values()),
+                "topics_with_message_count": topics, "compression_format": "", "compression_mode": "",
+                "relative_file_paths": [p.path.name for p in self.parts],
+                "files": [p.file_info() for p in self.parts],
+                "custom_data": {}, "ros_distro": os.environ.get("ROS_DISTRO", "jazzy")}
+
+    def _write_metadata(self) -> None:
+        path = self.bag / BAG_METADATA
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text(yaml.safe_dump({"rosbag2_bagfile_information": self._info()}, sort_keys=False))
+        os.replace(tmp, path)
 
 
 # ---- reading ------------------------------------------------------------------------
@@ -218,22 +234,53 @@ class Record(NamedTuple):
 
 
 def series(path: str | Path) -> list[Path]:
-    """The parts of a (possibly split) log: ``x.mcap`` -> ``x.mcap, x_001.mcap, ...``.
+    """The .mcap files of a log, in order.
 
-    A run directory stands for its ``traffic.mcap``; a part name (``x_002.mcap``) for itself.
+    A bag directory stands for the files its metadata.yaml lists, a run directory for its
+    ``traffic/`` bag, and a bag's first file for the whole bag; any other .mcap for itself.
+    Pre-bag runs: ``x.mcap`` stands for ``x.mcap, x_001.mcap, ...``.
     """
     p = Path(path)
     if p.is_dir():
+        if (p / BAG_METADATA).is_file():
+            return bag_files(p)
+        if (p / "traffic" / BAG_METADATA).is_file():
+            return bag_files(p / "traffic")
         p = p / "traffic.mcap"
     if not p.is_file():
         raise LogError(f"no such file: {p}")
+    if (p.parent / BAG_METADATA).is_file():
+        return bag_files(p.parent) if p == part_name(p.parent, 0) else [p]
     if _SPLIT.search(p.stem):
         return [p]
     parts, i = [p], 1
-    while split_name(p, i).is_file():
-        parts.append(split_name(p, i))
+    while (nxt := p.with_name(f"{p.stem}_{i:03d}{p.suffix}")).is_file():
+        parts.append(nxt)
         i += 1
     return parts
+
+
+def bag_files(bag: Path) -> list[Path]:
+    """The files a bag's metadata.yaml lists; a one-line LogError if it is unreadable."""
+    meta = bag / BAG_METADATA
+    try:
+        info = yaml.safe_load(meta.read_text())["rosbag2_bagfile_information"]
+        names = [str(n) for n in info["relative_file_paths"]]
+    except (OSError, yaml.YAMLError, KeyError, TypeError) as err:
+        raise LogError(f"{meta} is not rosbag2 metadata: {err!r}") from None
+    files = [bag / Path(n).name for n in names]
+    missing = [f.name for f in files if not f.is_file()]
+    if not files:
+        raise LogError(f"bag {bag} lists no files")
+    if missing:
+        raise LogError(f"bag {bag} lacks the file(s) its metadata lists: {', '.join(missing)}")
+    return files
+
+
+def log_home(path: str | Path) -> Path:
+    """The run directory a log belongs to, where its config.yaml and keys/ live."""
+    first = series(path)[0]
+    return first.parent.parent if (first.parent / BAG_METADATA).is_file() else first.parent
 
 
 def iter_records(path: str | Path, truncated: list[str] | None = None) -> Iterator[Record]:

@@ -1,13 +1,15 @@
-"""ROS 2 node ``fednpg_recorder``: every fednpg topic, byte for byte, into MCAP.
+"""ROS 2 node ``fednpg_recorder``: every fednpg topic, byte for byte, into a rosbag2 MCAP bag.
 
-Usage: ``python -m msgs_adapter.recorder --out RUN/traffic.mcap [--compression zstd|lz4|none]
+Usage: ``python -m msgs_adapter.recorder --out RUN/traffic [--compression zstd|lz4|none]
 [--split-bytes N] [--split-rounds N] [--topics-regex R]``
 
 Design choices a user may want to know:
 - Topics are found by polling the graph every 0.5 s (and at once when an agent registers);
-  the default regex takes every topic under ``/fednpg`` and every ``<ns>/fednpg/...``.
-  ``/fednpg/global``, ``/fednpg/register`` and ``/fednpg/status`` are subscribed before any
-  publisher appears, so the first broadcast is never missed.
+  the default regex takes every topic under ``/fednpg``, every ``<ns>/fednpg/...`` and
+  ``/diagnostics`` (every node's health, this fleet's or not). ``/fednpg/global``,
+  ``/fednpg/register``, ``/fednpg/status``, ``/diagnostics`` and the server's
+  ``/fednpg/telemetry/*`` numbers are subscribed before any publisher appears, so the first
+  broadcast and the first round's numbers are never missed.
 - Subscriptions are raw (``raw=True``): the CDR bytes that crossed the wire are written
   unchanged, never re-serialised. log_time is the received timestamp, publish_time the
   publisher's source timestamp, and the MCAP sequence field the publication sequence number.
@@ -20,7 +22,7 @@ Design choices a user may want to know:
   small messages. SIGINT/SIGTERM first drain what DDS already delivered (writing an
   11.6 MB message with zstd takes ~0.1 s, so a backlog builds up on fast rounds), then close
   the file with its summary and statistics; a second signal skips the drain.
-- ``--split-bytes`` starts ``traffic_001.mcap`` etc. once a part exceeds N bytes;
+- ``--split-bytes`` starts ``traffic_1.mcap`` etc. once a part exceeds N bytes;
   ``--split-rounds`` starts a new part at the global broadcast of rounds N+1, 2N+1, ...
 """
 from __future__ import annotations
@@ -40,13 +42,17 @@ import rclpy  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from rclpy.signals import SignalHandlerOptions  # noqa: E402
+from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime  # noqa: E402
 
 from msgs_adapter import qos  # noqa: E402
-from msgs_adapter.mcap_io import VECTOR_TYPE, LogError, SplitWriter, Topic, cdr_layout, type_hash  # noqa: E402
+from msgs_adapter.telemetry import DIAGNOSTICS_TOPIC, ROUND_NUMBERS, number_topic  # noqa: E402
+from msgs_adapter.mcap_io import VECTOR_TYPE, BagWriter, LogError, Topic, cdr_layout, type_hash  # noqa: E402
 
-DEFAULT_TOPICS = r"(.*/)?fednpg/.+"
+DEFAULT_TOPICS = r"(.*/)?fednpg/.+|/diagnostics"
 STRING_TYPE = "std_msgs/msg/String"
-KNOWN = {qos.GLOBAL_TOPIC: VECTOR_TYPE, qos.REGISTER_TOPIC: STRING_TYPE, qos.STATUS_TOPIC: STRING_TYPE}
+KNOWN = {qos.GLOBAL_TOPIC: VECTOR_TYPE, qos.REGISTER_TOPIC: STRING_TYPE, qos.STATUS_TOPIC: STRING_TYPE,
+         DIAGNOSTICS_TOPIC: "diagnostic_msgs/msg/DiagnosticArray",
+         **{number_topic(c): "std_msgs/msg/Float64" for c in ROUND_NUMBERS}}
 
 
 def profile_for(topic: str, type_name: str, offers: list[QoSProfile]) -> QoSProfile:
@@ -64,21 +70,15 @@ def profile_for(topic: str, type_name: str, offers: list[QoSProfile]) -> QoSProf
                       durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
 
 
-def offered_qos_yaml(offers: list[QoSProfile]) -> str:
-    """The publishers' QoS as rosbag2 (metadata version 9) writes ``offered_qos_profiles``."""
-    def duration(d) -> str:
-        sec, nsec = divmod(d.nanoseconds, 10**9)
-        return f"\n    sec: {sec}\n    nsec: {nsec}"
+def bag_qos(profile: QoSProfile) -> Qos:
+    """An rclpy QoS profile as rosbags writes it into bag metadata (v9 enum names)."""
+    def duration(d) -> QosTime:
+        return QosTime(*divmod(d.nanoseconds, 10**9))
 
-    def name(policy) -> str:
-        return "unknown" if policy.name == "UNKNOWN" else policy.name.lower()
-
-    return "".join(
-        f"- history: {name(o.history)}\n  depth: {o.depth}\n  reliability: {name(o.reliability)}\n"
-        f"  durability: {name(o.durability)}\n  deadline:{duration(o.deadline)}\n  lifespan:{duration(o.lifespan)}\n"
-        f"  liveliness: {name(o.liveliness)}\n  liveliness_lease_duration:{duration(o.liveliness_lease_duration)}\n"
-        f"  avoid_ros_namespace_conventions: {'true' if o.avoid_ros_namespace_conventions else 'false'}\n"
-        for o in offers)
+    return Qos(QosHistory[profile.history.name], profile.depth, QosReliability[profile.reliability.name],
+               QosDurability[profile.durability.name], duration(profile.deadline), duration(profile.lifespan),
+               QosLiveliness[profile.liveliness.name], duration(profile.liveliness_lease_duration),
+               profile.avoid_ros_namespace_conventions)
 
 
 def message_class(type_name: str):
@@ -90,7 +90,7 @@ class Recorder(Node):
     def __init__(self, out: str, compression: str = "zstd", split_bytes: int = 0, split_rounds: int = 0,
                  topics_regex: str = DEFAULT_TOPICS):
         super().__init__("fednpg_recorder")
-        self.writer = SplitWriter(out, compression)
+        self.writer = BagWriter(out, compression)
         self.pattern = re.compile(topics_regex)
         self.split_bytes, self.split_rounds = split_bytes, split_rounds
         self.subscribed: dict[str, str] = {}
@@ -132,7 +132,7 @@ class Recorder(Node):
         if name not in self.topics:
             pubs = self.get_publishers_info_by_topic(name)
             hashes = {str(p.topic_type_hash) for p in pubs} - {""}
-            self.topics[name] = Topic(name, type_name, offered_qos_yaml([p.qos_profile for p in pubs]),
+            self.topics[name] = Topic(name, type_name, tuple(bag_qos(p.qos_profile) for p in pubs),
                                       hashes.pop() if len(hashes) == 1 else type_hash(type_name))
         return self.topics[name]
 
@@ -177,8 +177,8 @@ class Recorder(Node):
 
 
 def parse_args(argv: list[str]) -> argparse.Namespace:
-    p = argparse.ArgumentParser(prog="fednpg_recorder", description="record fednpg traffic to MCAP")
-    p.add_argument("--out", required=True, help="MCAP file to write (parts: NAME_001.mcap, ...)")
+    p = argparse.ArgumentParser(prog="fednpg_recorder", description="record fednpg traffic to a rosbag2 MCAP bag")
+    p.add_argument("--out", required=True, help="bag directory to create (files NAME_0.mcap, NAME_1.mcap, ...)")
     p.add_argument("--compression", default="zstd", choices=["zstd", "lz4", "none"])
     p.add_argument("--split-bytes", type=int, default=0, help="start a new part after N bytes (0: never)")
     p.add_argument("--split-rounds", type=int, default=0, help="start a new part every N rounds (0: never)")

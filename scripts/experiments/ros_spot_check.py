@@ -10,7 +10,7 @@ report (``ros_spot_check/spot_check.md`` and ``.json``, plots) puts side by side
 
 - the two reward curves, which must be identical, and the final thetas, which must be
   bit-identical: agents seed their streams the same way and run one BLAS thread in both;
-- the uplink per agent that ``fednpg audit FILE --json`` counts in traffic.mcap, against the
+- the uplink per agent that ``fednpg audit FILE --json`` counts in the traffic/ bag, against the
   simulator's accounting (metrics.csv ``uplink_bytes_per_agent``, float64 payload) and theory.
 
 Both runs resume like run.py's: a complete one is kept, a partial one redone. Exit status 0 if
@@ -56,7 +56,7 @@ def spot_run(budget: str, overrides: dict[str, Any], out: Path) -> exprun.Run:
 
 def run_ros(sim: exprun.Run, ros: Path) -> None:
     """``fednpg run --record`` with the simulator run's config file, unless already complete."""
-    if exprun.is_complete(dataclasses.replace(sim, path=ros, entry=ros)) and (ros / "traffic.mcap").is_file():
+    if exprun.is_complete(dataclasses.replace(sim, path=ros, entry=ros)) and (ros / "traffic" / "metadata.yaml").is_file():
         print(f"ROS run {ros} is complete: kept")
         return
     if ros.exists():
@@ -100,7 +100,7 @@ def _value(x: float) -> float | None:
 def compare(sim: Path, ros: Path) -> dict[str, Any]:
     """Per-round rewards and uplink of both runs and the audit, and whether they agree."""
     ms, mr = read_metrics(sim), read_metrics(ros)
-    uplink, audit_error = audit(ros / "traffic.mcap")
+    uplink, audit_error = audit(ros / "traffic")
     rows = []
     for i, k in enumerate(ms["round"].astype(int)):
         a = uplink.get(int(k), {})
