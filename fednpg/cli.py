@@ -50,6 +50,10 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
                    help="any other setting (see config.yaml of a run), repeatable")
     p.add_argument("--out", required=True, help="run directory to create")
     p.add_argument("--quiet", action="store_true", help="no per-round progress lines")
+    p.add_argument("--live", type=int, nargs="?", const=8765, default=0, metavar="PORT",
+                   help="serve the training live to Foxglove on ws://HOST:PORT (default port 8765)")
+    p.add_argument("--live-host", default="127.0.0.1",
+                   help="address the live view binds to (default 127.0.0.1: it has no authentication)")
 
 
 def resolve(args: argparse.Namespace) -> RunConfig:
@@ -87,9 +91,18 @@ def resumed(args: argparse.Namespace) -> RunConfig:
 def cmd_simulate(args: argparse.Namespace) -> int:
     from .pool import worker_count
     from .simulate import simulate
+    from fednpg_server_node.live import live_view
     cfg = resumed(args) if args.resume else resolve(args)
-    results = simulate(cfg, args.out, progress=not args.quiet, workers=worker_count(args.workers, cfg.agents),
-                       resume=args.resume)
+    live = live_view(args.live, args.live_host)
+    if live:
+        print(f"live view on {live.url}: in Foxglove, open connection > Foxglove WebSocket; layout in "
+              f"docs/foxglove_layout.json", flush=True)
+    try:
+        results = simulate(cfg, args.out, progress=not args.quiet, workers=worker_count(args.workers, cfg.agents),
+                           resume=args.resume, live=live)
+    finally:
+        if live:
+            live.close()
     ret = f"last mean return {results[-1].mean_return:.2f}" if results else "nothing left to run"
     print(f"done: round {cfg.iterations} of {cfg.iterations}, {len(results)} run now, {ret}, run directory {args.out}")
     return 0
@@ -99,7 +112,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from .launch import LaunchOptions, run
     cfg = resumed(args) if args.resume else resolve(args)
     opts = LaunchOptions(round_timeout_s=args.round_timeout, record=args.record, namespaces=args.namespaces,
-                         domain_id=args.domain_id)
+                         domain_id=args.domain_id, live_port=args.live, live_host=args.live_host)
     code = run(cfg, args.out, opts, progress=not args.quiet, resume=args.resume)
     print(f"{'done' if code == 0 else 'failed'}: run directory {args.out} (logs in {args.out}/logs)")
     return code

@@ -41,6 +41,8 @@ class LaunchOptions:
     namespaces: bool = False          # agent i under /robot_i, as on a fleet
     domain_id: int | None = None
     extra_env: dict[str, str] = field(default_factory=dict)
+    live_port: int = 0                # a Foxglove live view on this port (0: none), served by the server node
+    live_host: str = "127.0.0.1"
 
 
 def ros_env(domain_id: int | None = None) -> dict[str, str]:
@@ -63,7 +65,8 @@ def node_params(cfg: RunConfig, out: Path, opts: LaunchOptions) -> tuple[dict, l
     server.update(algo=cfg.algo, seed=cfg.seed, run_dir=str(out.resolve()), iterations=cfg.iterations,
                   agents=list(range(cfg.agents)), keep_checkpoints=cfg.keep_checkpoints,
                   round_timeout_s=float(opts.round_timeout_s), start_timeout_s=float(opts.start_timeout_s),
-                  extra_subscribers=int(opts.record), keys_dir=str(node_keys(out, SERVER)))
+                  extra_subscribers=int(opts.record), keys_dir=str(node_keys(out, SERVER)),
+                  live_port=int(opts.live_port), live_host=opts.live_host)
     # no 'checkpoint': the server takes the newest in run_dir/checkpoints, so a restart (by hand
     # from params/server.yaml, or fednpg run --resume) continues instead of starting at round 0
     agent = {k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(cfg.agent).items()}
@@ -216,6 +219,8 @@ def run(cfg: RunConfig, out: str | Path, opts: LaunchOptions | None = None, prog
     if opts.domain_id is not None and not 0 <= opts.domain_id <= MAX_DOMAIN_ID:
         raise ConfigError(f"--domain-id must be in 0..{MAX_DOMAIN_ID} (DDS derives UDP ports from it; "
                           f"0-101 is safe on Linux), got {opts.domain_id}")
+    if not 0 <= opts.live_port <= 65535:
+        raise ConfigError(f"live view port must be in 0..65535, got {opts.live_port}")
     if not resume:
         prepare(cfg, out)
     env = {**ros_env(opts.domain_id), **opts.extra_env}
@@ -231,6 +236,9 @@ def run(cfg: RunConfig, out: str | Path, opts: LaunchOptions | None = None, prog
         if opts.record:
             fed.start("recorder", "msgs_adapter.recorder", args=["--out", str(recording(out, resume))])
         fed.start("server", "fednpg_server_node.node", write_params(params / "server.yaml", server_p))
+        if opts.live_port:
+            print(f"fednpg run: live view on ws://{opts.live_host}:{opts.live_port} (served by the server node; "
+                  f"layout in docs/foxglove_layout.json)", file=sys.stderr)
         for p in agents_p:
             ns = ["--ros-args", "-r", f"__ns:=/robot_{p['agent_id']}"] if opts.namespaces else []
             fed.start(f"agent_{p['agent_id']}", "fednpg_agent_node.node",

@@ -16,6 +16,7 @@ from pathlib import Path
 from fednpg_agent_node import state_io
 from fednpg_agent_node.agent import limit_threads, policy_spec
 from fednpg_server_node import checkpoint
+from fednpg_server_node.live import LiveView
 from fednpg_server_node.run_log import Progress, RunRecorder
 from fednpg_server_node.server import FedServer, RoundResult
 from msgs_adapter.checks import ConfigError
@@ -95,8 +96,9 @@ def _resume(cfg: RunConfig, out: Path, pool: AgentPool, server: FedServer) -> Fe
 
 
 def simulate(cfg: RunConfig, out: str | Path, progress: bool = True, workers: int = 1,
-             resume: bool = False) -> list[RoundResult]:
-    """Run (or with ``resume``, continue) the federation; the results of the rounds run now."""
+             resume: bool = False, live: LiveView | None = None) -> list[RoundResult]:
+    """Run (or with ``resume``, continue) the federation; the results of the rounds run now.
+    ``live``: a Foxglove view that shows each round as it closes."""
     limit_threads(1)
     out = Path(out)
     if not resume:
@@ -118,6 +120,8 @@ def simulate(cfg: RunConfig, out: str | Path, progress: bool = True, workers: in
                     save_resume_point(out, pool, server, meta)
                 if bar:
                     bar.show(row)
+                if live:
+                    live.show(row, res, server.selected, pool.ids)
         finally:
             rec.close()
     finally:

@@ -34,6 +34,7 @@ from msgs_adapter.signing import SERVER, principal  # noqa: E402
 from msgs_adapter.telemetry import OK, ROUND_NUMBERS, WARN, Telemetry  # noqa: E402
 
 from . import checkpoint  # noqa: E402
+from .live import live_view  # noqa: E402
 from .config import ServerConfig  # noqa: E402
 from .run_log import Progress, RunRecorder  # noqa: E402
 from .server import FedServer, RoundResult  # noqa: E402
@@ -79,6 +80,9 @@ class ServerNode(Node):
         self.done = False
         self.health = (OK, f"starting: waiting for {len(self.server.agent_ids)} agents", {})
         self.telemetry = Telemetry(self, lambda: self.health, ROUND_NUMBERS)
+        self.live = live_view(p["live_port"], p["live_host"])
+        if self.live:
+            self.get_logger().info(f"live view on {self.live.url} (Foxglove: open connection, Foxglove WebSocket)")
         self.create_timer(0.02, self._tick)
 
     def _params(self) -> dict:
@@ -87,6 +91,7 @@ class ServerNode(Node):
             **{k: getattr(ServerConfig(), k) for k in SERVER_FIELDS},
             "iterations": 10, "keep_checkpoints": 5, "round_timeout_s": 600.0, "start_timeout_s": 300.0,
             "global_topic": qos.GLOBAL_TOPIC, "extra_subscribers": 0, "keys_dir": "", "allow_unsigned": False,
+            "live_port": 0, "live_host": "127.0.0.1",
         }
         for name, value in defaults.items():
             self.declare_parameter(name, value)
@@ -234,6 +239,8 @@ class ServerNode(Node):
                    + (f", {rejected} message(s) refused" if rejected else ""))
         self.health = (level, message, {k: row[k] for k in ROUND_NUMBERS})
         self.telemetry.publish_row(row)
+        if self.live:
+            self.live.show(row, res, self.server.selected, self.server.agent_ids)
 
     def _publish_status(self) -> None:
         st = self.server.state
@@ -246,6 +253,8 @@ class ServerNode(Node):
         self._broadcast(self.server.closing())
         self.pub.wait_for_all_acked(rclpy.duration.Duration(seconds=10))
         self.recorder.close()
+        if self.live:
+            self.live.close()
         self.get_logger().info(f"finished {st.round} rounds; rejected {dict(st.rejected) or 'nothing'}")
         self.done = True
 

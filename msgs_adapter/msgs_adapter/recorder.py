@@ -45,7 +45,8 @@ from rclpy.signals import SignalHandlerOptions  # noqa: E402
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime  # noqa: E402
 
 from msgs_adapter import qos  # noqa: E402
-from msgs_adapter.telemetry import DIAGNOSTICS_TOPIC, ROUND_NUMBERS, number_topic  # noqa: E402
+from msgs_adapter.round_numbers import ROUND_NUMBERS, number_topic  # noqa: E402
+from msgs_adapter.telemetry import DIAGNOSTICS_TOPIC  # noqa: E402
 from msgs_adapter.mcap_io import VECTOR_TYPE, BagWriter, LogError, Topic, cdr_layout, type_hash  # noqa: E402
 
 DEFAULT_TOPICS = r"(.*/)?fednpg/.+|/diagnostics"

@@ -15,7 +15,6 @@ Design choices a user may want to know:
 """
 from __future__ import annotations
 
-import math
 from typing import Mapping
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -23,25 +22,12 @@ from rclpy.node import Node
 from std_msgs.msg import Float64
 
 from msgs_adapter import qos
+from msgs_adapter.round_numbers import ROUND_NUMBERS, as_float, number_topic
 
+__all__ = ["DIAGNOSTICS_TOPIC", "OK", "ROUND_NUMBERS", "WARN", "Telemetry", "diagnostic_array"]
 DIAGNOSTICS_TOPIC = "/diagnostics"
-TELEMETRY_NS = "/fednpg/telemetry"
-ROUND_NUMBERS = ("round", "mean_return", "env_steps", "participants", "uplink_bytes_per_agent", "downlink_bytes",
-                 "kl", "step_norm", "explained_variance", "rejected", "wall_time_s")
-OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
+OK, WARN = DiagnosticStatus.OK, DiagnosticStatus.WARN
 HEALTH_PERIOD_S = 1.0
-
-
-def number_topic(column: str) -> str:
-    return f"{TELEMETRY_NS}/{column}"
-
-
-def as_float(value: object) -> float:
-    """A metrics.csv cell as a float; empty or unparsable is NaN."""
-    try:
-        return float(value)
-    except (TypeError, ValueError):
-        return math.nan
 
 
 class Telemetry:
