@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import os
+import zipfile
 from collections import Counter
 from pathlib import Path
 
@@ -55,7 +56,7 @@ def load(path: str | Path) -> tuple[ServerState, dict]:
             info = json.loads(z["info"].tobytes().decode())
             ids, used = [int(a) for a in info["y_agent_ids"]], [int(a) for a in info["used"]]
             obs = Moments.from_vector(z["obs"]) if "obs" in z and z["obs"].size else None
-    except (OSError, KeyError, ValueError, TypeError) as err:
+    except (OSError, EOFError, zipfile.BadZipFile, KeyError, ValueError, TypeError) as err:
         raise CheckpointError(f"cannot read checkpoint {path}: {err!r}") from None
     if (theta.shape != y.shape or theta.ndim != 1 or not np.isfinite(theta).all()
             or y_agents.shape != (len(ids), theta.size)):
