@@ -2,16 +2,18 @@
 server's (fednpg_server_node.run_log), shared by the simulator and the ROS server node."""
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import yaml
 
+from fednpg_server_node.checkpoint import CheckpointError
 from fednpg_server_node.run_log import complete_rows
 from msgs_adapter.checks import ConfigError
 from msgs_adapter.mcap_io import series
 from msgs_adapter.signing import Verifier
 
-from .config import RunConfig, from_saved, versions
+from .config import RunConfig, from_saved, load_yaml, versions
 
 
 def write_config(out: Path, cfg: RunConfig, extra: dict | None = None) -> None:
@@ -34,8 +36,37 @@ def rewrite_settings(out: Path, cfg: RunConfig) -> None:
 
 
 def read_config(run: str | Path) -> RunConfig:
-    doc = yaml.safe_load((Path(run) / "config.yaml").read_text())
+    path = Path(run) / "config.yaml"
+    if not path.is_file():
+        raise ConfigError(f"{run} is not a run directory (no config.yaml)")
+    doc = load_yaml(path)
+    if not isinstance(doc.get("settings"), dict):
+        raise ConfigError(f"{path} is not a run's config.yaml (no settings)")
     return from_saved(doc["settings"])
+
+
+def server_checkpoint(run: str | Path, rnd: int | None = None) -> Path:
+    """The run's server checkpoint of round ``rnd``, by default its newest."""
+    found = {int(m[1]): p for p in (Path(run) / "checkpoints").glob("round_*.npz")
+             if (m := re.fullmatch(r"round_(\d+)\.npz", p.name))}
+    if not found:
+        raise CheckpointError(f"{run} has no checkpoints (checkpoints/round_*.npz)")
+    if rnd is None:
+        return found[max(found)]
+    if rnd not in found:
+        raise CheckpointError(f"{run} has no checkpoint of round {rnd}; it has round(s) {_spans(sorted(found))}")
+    return found[rnd]
+
+
+def _spans(nums: list[int]) -> str:
+    """``1-3, 5``: every round of a run that kept all its checkpoints fits one line."""
+    spans: list[list[int]] = []
+    for n in nums:
+        if spans and n == spans[-1][1] + 1:
+            spans[-1][1] = n
+        else:
+            spans.append([n, n])
+    return ", ".join(f"{a}-{b}" if b > a else f"{a}" for a, b in spans)
 
 
 def rounds_done(run: str | Path) -> int:
