@@ -1,7 +1,9 @@
-"""The ``fednpg`` command: simulate, run (ROS 2), plot, audit and replay traffic logs."""
+"""The ``fednpg`` command: simulate, run (ROS 2), evaluate policies, plot, audit and replay
+traffic logs."""
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 from typing import Any
@@ -105,6 +107,17 @@ def cmd_run(args: argparse.Namespace) -> int:
     return code
 
 
+def cmd_eval(args: argparse.Namespace) -> int:
+    positive("episodes", args.episodes, integer=True)
+    if args.video:  # before anything imports MuJoCo, which binds a preset MUJOCO_GL on import
+        from .render import require_video
+        require_video()
+    from .evaluate import evaluate, load_policy, report
+    result = evaluate(load_policy(args.run, args.round), args.episodes, args.seed, args.video)
+    print(json.dumps(result, indent=1) if args.json else report(result))
+    return 0
+
+
 def cmd_plot(args: argparse.Namespace) -> int:
     from .plot import plot_runs
     for path in plot_runs([Path(r) for r in args.runs], Path(args.out) if args.out else None):
@@ -165,6 +178,14 @@ def parser() -> argparse.ArgumentParser:
     r.add_argument("--resume", action="store_true",
                    help="continue the stopped federation in --out: server and agents from their last state")
     r.set_defaults(func=cmd_run)
+    ev = sub.add_parser("eval", help="returns of a run's trained policy (mean action and sampled), optionally a video")
+    ev.add_argument("run", help="run directory")
+    ev.add_argument("--round", type=int, help="the checkpoint of this round (default: the newest)")
+    ev.add_argument("--episodes", type=int, default=10, help="episodes per mode (default 10)")
+    ev.add_argument("--seed", type=int, default=0, help="env and action-noise seed (default 0)")
+    ev.add_argument("--video", metavar="OUT.mp4", help="render the first deterministic episode (needs imageio-ffmpeg)")
+    ev.add_argument("--json", action="store_true", help="machine-readable output")
+    ev.set_defaults(func=cmd_eval)
     pl = sub.add_parser("plot", help="PNG reward and communication curves of runs")
     pl.add_argument("runs", nargs="+", help="run directories (runs sharing a config are one curve)")
     pl.add_argument("--out", help="directory for the PNGs (default: first run's plots/)")

@@ -21,12 +21,13 @@ from msgs_adapter.moments import Moments
 from .policy import GaussianPolicy
 
 
-def make_env(env_id: str, seed: int) -> tuple[gym.Env, int]:
-    """Return (unwrapped env reset with ``seed``, max episode steps)."""
+def make_env(env_id: str, seed: int, render_mode: str | None = None) -> tuple[gym.Env, int]:
+    """Return (unwrapped env reset with ``seed``, max episode steps); ``render_mode``
+    ("rgb_array") is for ``fednpg eval --video`` and leaves the dynamics alone."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # gymnasium flags the paper's v4 envs as deprecated
         try:
-            env = gym.make(env_id)
+            env = gym.make(env_id, render_mode=render_mode)
         except (gym.error.Error, ImportError, ModuleNotFoundError) as err:
             raise ConfigError(f"env {env_id!r} cannot be made: {str(err).splitlines()[0]}") from None
     if not isinstance(env.action_space, gym.spaces.Box) or len(env.observation_space.shape or ()) != 1:

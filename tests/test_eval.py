@@ -1,0 +1,142 @@
+"""fednpg eval: the trained policy as the agents ran it, outside the federation."""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import sys
+
+import numpy as np
+import pytest
+import yaml
+
+from fednpg import render
+from fednpg.cli import main
+from fednpg.config import from_dict
+from fednpg.evaluate import load_policy
+from fednpg.runs import write_config
+from fednpg.simulate import build, run_round
+from fednpg_agent_node.rollout import ObsNormalizer
+from fednpg_server_node import checkpoint
+
+TINY = ["--env", "Swimmer-v4", "--agents", "2", "--iterations", "2", "--steps", "256", "--hidden", "8,8",
+        "--workers", "1", "--quiet"]
+
+
+def _simulate(path, *extra):
+    assert main(["simulate", *TINY, *extra, "--out", str(path)]) == 0
+    return path
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    """A 2-round run with observation normalisation (the default)."""
+    return _simulate(tmp_path_factory.mktemp("eval") / "run")
+
+
+def _eval_json(capsys, *argv) -> dict:
+    assert main(["eval", *argv, "--json"]) == 0
+    return json.loads(capsys.readouterr().out)
+
+
+def test_eval_is_reproducible_for_a_seed_and_prints_both_modes(run, capsys):
+    a = _eval_json(capsys, str(run), "--episodes", "2", "--seed", "3")
+    assert a == _eval_json(capsys, str(run), "--episodes", "2", "--seed", "3")
+    assert a["round"] == 2 and a["obs_norm"] == {"clip": 10.0}
+    for mode in ("deterministic", "stochastic"):
+        assert a[mode]["lengths"] == [1000, 1000]  # Swimmer never terminates: the time limit
+        assert a[mode]["mean"] == pytest.approx(np.mean(a[mode]["returns"]))
+    assert a["deterministic"]["returns"] != a["stochastic"]["returns"]
+    other = _eval_json(capsys, str(run), "--episodes", "2", "--seed", "4")
+    assert other["deterministic"]["returns"] != a["deterministic"]["returns"]
+    assert _eval_json(capsys, str(run), "--round", "1", "--episodes", "1")["round"] == 1
+    assert main(["eval", str(run), "--episodes", "1"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) == 3 and "round 2" in lines[0] and "normalised" in lines[0]
+    assert lines[1].startswith("deterministic (mean action):") and "+-" in lines[1]
+
+
+def test_a_checkpoint_holds_theta_and_moments_as_the_next_broadcast_carries_them(tmp_path):
+    """Evaluating round K is running the policy that round K + 1's agents sampled with."""
+    cfg = from_dict({"env": "Swimmer-v4", "agents": 2, "iterations": 1, "steps": 128, "hidden": [4]})
+    write_config(tmp_path, cfg)
+    pool, server = build(cfg)
+    run_round(pool, server)
+    checkpoint.save(checkpoint.path_for(tmp_path / "checkpoints", 1), server.state)
+    pol, msg = load_policy(tmp_path), server.open_round()
+    agents_norm = ObsNormalizer.of(msg.moments, cfg.agent.obs_clip)
+    assert np.array_equal(pol.theta, msg.rows[0])
+    assert np.array_equal(pol.norm.mean, agents_norm.mean) and np.array_equal(pol.norm.std, agents_norm.std)
+    assert pol.norm.clip == agents_norm.clip
+
+
+def _drop_checkpoints(run):
+    for p in (run / "checkpoints").glob("round_*.npz"):
+        p.unlink()
+
+
+def _truncate_newest(run):
+    p = checkpoint.path_for(run / "checkpoints", 2)
+    p.write_bytes(p.read_bytes()[:300])
+
+
+def _empty_newest(run):
+    checkpoint.path_for(run / "checkpoints", 2).write_bytes(b"")
+
+
+def _other_hidden(run):
+    doc = yaml.safe_load((run / "config.yaml").read_text())
+    doc["settings"]["hidden"] = [4]
+    (run / "config.yaml").write_text(yaml.safe_dump(doc))
+
+
+def _no_config(run):
+    (run / "config.yaml").unlink()
+
+
+@pytest.mark.parametrize("spoil,argv,message", [
+    (lambda run: shutil.rmtree(run), [], "no such run directory"),
+    (_no_config, [], "is not a run directory (no config.yaml)"),
+    (_drop_checkpoints, [], "has no checkpoints (checkpoints/round_*.npz)"),
+    (None, ["--round", "9"], "has no checkpoint of round 9; it has round(s) 1-2"),
+    (_truncate_newest, [], "cannot read checkpoint"),
+    (_empty_newest, [], "cannot read checkpoint"),
+    (_other_hidden, [], "holds a theta of 164 parameters, but the run's config.yaml (Swimmer-v4, hidden [4]) makes a policy of 48"),
+])
+def test_bad_input_is_one_line_error(run, tmp_path, capsys, spoil, argv, message):
+    mine = shutil.copytree(run, tmp_path / "run")
+    if spoil:
+        spoil(mine)
+    assert main(["eval", str(mine), "--episodes", "1", *argv]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("fednpg: error: ") and message in err and len(err.splitlines()) == 1, err
+
+
+def test_video_without_imageio_ffmpeg_names_the_package(run, capsys, monkeypatch):
+    monkeypatch.setitem(sys.modules, "imageio_ffmpeg", None)  # as if not installed
+    assert main(["eval", str(run), "--episodes", "1", "--video", "x.mp4"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "pip install imageio imageio-ffmpeg" in err and len(err.splitlines()) == 1
+
+
+def test_video_without_a_working_gl_backend_says_so(run, tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(render, "_imageio", lambda: None)
+    monkeypatch.setenv("MUJOCO_GL", "no-such-backend")
+    assert main(["eval", str(run), "--episodes", "1", "--video", str(tmp_path / "x.mp4")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "cannot render: no offscreen OpenGL works here (MUJOCO_GL=no-such-backend" in err
+    assert len(err.splitlines()) == 1 and not (tmp_path / "x.mp4").exists()
+
+
+@pytest.mark.slow
+def test_video_of_the_first_deterministic_episode(run, tmp_path, capsys, monkeypatch):
+    """About 100 s of software rendering (1001 frames); needs imageio-ffmpeg and EGL or OSMesa."""
+    imageio = pytest.importorskip("imageio.v2")
+    pytest.importorskip("imageio_ffmpeg")
+    monkeypatch.setenv("MUJOCO_GL", os.environ.get("MUJOCO_GL", ""))  # select_gl sets it: restored after
+    video = tmp_path / "ep.mp4"
+    plain = _eval_json(capsys, str(run), "--episodes", "1")
+    filmed = _eval_json(capsys, str(run), "--episodes", "1", "--video", str(video))
+    assert filmed["deterministic"] == plain["deterministic"]  # rendering leaves the dynamics alone
+    frames = imageio.mimread(video, memtest=False)
+    assert len(frames) == 1000 and frames[0].shape == (480, 480, 3)
