@@ -1,4 +1,4 @@
-"""The ``fednpg`` command: simulate, run (ROS 2), evaluate policies, plot, audit and replay
+"""The ``fednpg`` command: simulate, run (ROS 2), evaluate and export policies, plot, audit and replay
 traffic logs."""
 from __future__ import annotations
 
@@ -118,6 +118,16 @@ def cmd_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_export(args: argparse.Namespace) -> int:
+    from .evaluate import load_policy
+    from .export import export
+    pol = load_policy(args.run, args.round)
+    out = Path(args.out) if args.out else pol.run / "export" / f"round_{pol.round:06d}"
+    for path in export(pol, out):
+        print(f"wrote {path}")
+    return 0
+
+
 def cmd_plot(args: argparse.Namespace) -> int:
     from .plot import plot_runs
     for path in plot_runs([Path(r) for r in args.runs], Path(args.out) if args.out else None):
@@ -186,6 +196,11 @@ def parser() -> argparse.ArgumentParser:
     ev.add_argument("--video", metavar="OUT.mp4", help="render the first deterministic episode (needs imageio-ffmpeg)")
     ev.add_argument("--json", action="store_true", help="machine-readable output")
     ev.set_defaults(func=cmd_eval)
+    ex = sub.add_parser("export", help="a run's policy as a torch state_dict, TorchScript and a JSON spec")
+    ex.add_argument("run", help="run directory")
+    ex.add_argument("--round", type=int, help="the checkpoint of this round (default: the newest)")
+    ex.add_argument("--out", help="directory to write to (default: RUN/export/round_K)")
+    ex.set_defaults(func=cmd_export)
     pl = sub.add_parser("plot", help="PNG reward and communication curves of runs")
     pl.add_argument("runs", nargs="+", help="run directories (runs sharing a config are one curve)")
     pl.add_argument("--out", help="directory for the PNGs (default: first run's plots/)")

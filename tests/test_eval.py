@@ -1,19 +1,22 @@
-"""fednpg eval: the trained policy as the agents ran it, outside the federation."""
+"""fednpg eval and export: the trained policy as the agents ran it, outside the federation."""
 from __future__ import annotations
 
 import json
 import os
 import shutil
 import sys
+import warnings
 
 import numpy as np
 import pytest
+import torch
 import yaml
 
 from fednpg import render
 from fednpg.cli import main
 from fednpg.config import from_dict
 from fednpg.evaluate import load_policy
+from fednpg.export import load_exported
 from fednpg.runs import write_config
 from fednpg.simulate import build, run_round
 from fednpg_agent_node.rollout import ObsNormalizer
@@ -70,6 +73,48 @@ def test_a_checkpoint_holds_theta_and_moments_as_the_next_broadcast_carries_them
     assert pol.norm.clip == agents_norm.clip
 
 
+def _observations() -> np.ndarray:
+    obs = np.random.default_rng(0).normal(size=(64, 8)) * 2.0
+    obs[:4] *= 1e3  # far outside the moments: the clip must act
+    return obs
+
+
+def _exported_means(out, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Mean actions of the state_dict's module and of the TorchScript one."""
+    x = torch.from_numpy(obs)
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)  # torch 2.13 deprecates torch.jit.load
+        return load_exported(out)(x).numpy(), torch.jit.load(str(out / "policy.ts"))(x).numpy()
+
+
+def test_export_reproduces_the_flat_theta_policy_with_its_normalisation(run, tmp_path, capsys):
+    out = tmp_path / "exp"
+    assert main(["export", str(run), "--out", str(out)]) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["policy.json", "policy.pt", "policy.ts"]
+    pol, obs = load_policy(run), _observations()
+    assert pol.norm is not None
+    expected = pol.mean(obs)
+    for got in _exported_means(out, obs):
+        assert got.dtype == np.float64 and np.abs(got - expected).max() < 1e-12
+        # the export is only right with the normalisation: without it the actions differ
+        assert np.abs(got - pol.policy.numpy_mean(pol.theta, obs)).max() > 1e-3
+    spec = json.loads((out / "policy.json").read_text())
+    assert (spec["env"], spec["obs_dim"], spec["act_dim"], spec["hidden"]) == ("Swimmer-v4", 8, 2, [8, 8])
+    assert (spec["activation"], spec["output"], spec["round"]) == ("relu", "linear", 2)
+    assert spec["log_std"] == pol.log_std.tolist() and spec["obs_norm"]["mean"] == pol.norm.mean.tolist()
+    assert spec["obs_norm"]["clip"] == 10.0 and "torch" in spec["versions"]
+
+
+def test_export_of_a_run_without_obs_norm_sees_raw_observations(tmp_path, capsys):
+    run = _simulate(tmp_path / "plain", "--set", "obs_norm=false")
+    assert main(["export", str(run), "--round", "1"]) == 0
+    out = run / "export" / "round_000001"
+    pol, obs = load_policy(run, 1), _observations()
+    assert pol.norm is None and json.loads((out / "policy.json").read_text())["obs_norm"] is None
+    for got in _exported_means(out, obs):
+        assert np.abs(got - pol.policy.numpy_mean(pol.theta, obs)).max() < 1e-12
+
+
 def _drop_checkpoints(run):
     for p in (run / "checkpoints").glob("round_*.npz"):
         p.unlink()
@@ -107,9 +152,10 @@ def test_bad_input_is_one_line_error(run, tmp_path, capsys, spoil, argv, message
     mine = shutil.copytree(run, tmp_path / "run")
     if spoil:
         spoil(mine)
-    assert main(["eval", str(mine), "--episodes", "1", *argv]) == 2
-    err = capsys.readouterr().err.strip()
-    assert err.startswith("fednpg: error: ") and message in err and len(err.splitlines()) == 1, err
+    for command in (["eval", str(mine), "--episodes", "1"], ["export", str(mine)]):
+        assert main([*command, *argv]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith("fednpg: error: ") and message in err and len(err.splitlines()) == 1, err
 
 
 def test_video_without_imageio_ffmpeg_names_the_package(run, capsys, monkeypatch):

@@ -21,17 +21,20 @@ LOG_2PI = math.log(2.0 * math.pi)
 @dataclass(frozen=True)
 class Activation:
     """One activation, written once for every place that needs it: the torch forward pass
-    (policy and critic), the numpy rollout twin, and the Fisher operator's derivative."""
+    (policy and critic), the numpy rollout twin, the Fisher operator's derivative, and the
+    nn.Module layer of an exported policy (``fednpg export``)."""
 
     torch: Callable[[torch.Tensor], torch.Tensor]
     numpy: Callable[[np.ndarray], np.ndarray]
     slope: Callable[[np.ndarray, np.ndarray], np.ndarray]  # d act / dz, from z and act(z)
+    module: type[torch.nn.Module]
 
 
 ACTIVATIONS: dict[str, Activation] = {
-    "relu": Activation(torch.relu, lambda z: np.maximum(z, 0.0), lambda z, x: (z > 0).astype(np.float64)),
-    "tanh": Activation(torch.tanh, np.tanh, lambda z, x: 1.0 - x * x),
-    "linear": Activation(lambda z: z, lambda z: z, lambda z, x: np.ones_like(z)),
+    "relu": Activation(torch.relu, lambda z: np.maximum(z, 0.0), lambda z, x: (z > 0).astype(np.float64),
+                       torch.nn.ReLU),
+    "tanh": Activation(torch.tanh, np.tanh, lambda z, x: 1.0 - x * x, torch.nn.Tanh),
+    "linear": Activation(lambda z: z, lambda z: z, lambda z, x: np.ones_like(z), torch.nn.Identity),
 }
 MEAN_OUTPUTS = ("linear", "tanh")
 

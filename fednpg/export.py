@@ -1,0 +1,106 @@
+"""``fednpg export``: a run's policy as plain torch, to run it without this project.
+
+The flat theta becomes ``nn.Linear`` layers (``PolicySpec.slices`` says where each layer
+lies in theta) behind the observation normalisation the agents applied, so ``forward``
+gives the policy's mean action from raw observations. ``policy.pt`` is its state_dict (load
+it with ``load_exported``), ``policy.ts`` the same module as TorchScript (``torch.jit.load``,
+no class needed), ``policy.json`` what both mean: shapes, log_std, normalisation, source.
+"""
+from __future__ import annotations
+
+import json
+import math
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from fednpg_agent_node.policy import PolicySpec
+from fednpg_agent_node.rollout import make_env
+
+from .config import versions
+from .evaluate import TrainedPolicy
+
+FORMAT = "fednpg-policy/1"
+
+
+class ExportedPolicy(nn.Module):
+    """Raw observations -> mean action: clip((obs - obs_mean) / obs_std, +-obs_clip), then the
+    MLP; the normalisation is the identity (0, 1, inf) for a run without obs_norm. Actions
+    are N(mean, exp(log_std)), clipped to the env's action bounds (policy.json)."""
+
+    def __init__(self, spec: PolicySpec):
+        super().__init__()
+        layers: list[nn.Module] = []
+        for (o, i), act in zip(spec.layer_shapes, spec.activations):
+            layers += [nn.Linear(i, o, dtype=torch.float64), act.module()]
+        self.net = nn.Sequential(*layers)
+        f64 = {"dtype": torch.float64}
+        self.register_buffer("log_std", torch.zeros(spec.act_dim, **f64))
+        self.register_buffer("obs_mean", torch.zeros(spec.obs_dim, **f64))
+        self.register_buffer("obs_std", torch.ones(spec.obs_dim, **f64))
+        self.register_buffer("obs_clip", torch.tensor(math.inf, **f64))
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.net(torch.clamp((obs - self.obs_mean) / self.obs_std, -self.obs_clip, self.obs_clip))
+
+
+def to_module(pol: TrainedPolicy) -> ExportedPolicy:
+    """The nn.Module computing ``pol.mean``."""
+    spec, theta = pol.spec, pol.theta
+    module = ExportedPolicy(spec)
+    linears = [m for m in module.net if isinstance(m, nn.Linear)]
+    state = {"log_std": pol.log_std}
+    if pol.norm is not None:
+        state.update(obs_mean=pol.norm.mean, obs_std=pol.norm.std, obs_clip=np.float64(pol.norm.clip))
+    with torch.no_grad():
+        for lin, (ws, bs), (o, i) in zip(linears, spec.slices(), spec.layer_shapes):
+            lin.weight.copy_(torch.from_numpy(theta[ws].reshape(o, i)))
+            lin.bias.copy_(torch.from_numpy(theta[bs]))
+        for name, value in state.items():
+            getattr(module, name).copy_(torch.as_tensor(value))
+    return module.eval()
+
+
+def describe(pol: TrainedPolicy) -> dict[str, Any]:
+    """policy.json: everything needed to rebuild and use the module, and where it came from."""
+    spec, norm = pol.spec, pol.norm
+    env, _ = make_env(pol.cfg.env, 0)
+    low, high = env.action_space.low, env.action_space.high
+    env.close()
+    return {"format": FORMAT, "env": pol.cfg.env, "obs_dim": spec.obs_dim, "act_dim": spec.act_dim,
+            "hidden": list(spec.hidden), "activation": spec.activation, "output": spec.output, "dtype": "float64",
+            "forward": "raw obs -> mean action: clip((obs - mean) / std, -clip, clip), then the MLP",
+            "log_std": pol.log_std.tolist(), "action_low": low.tolist(), "action_high": high.tolist(),
+            "obs_norm": None if norm is None else {"mean": norm.mean.tolist(), "std": norm.std.tolist(),
+                                                   "clip": norm.clip},
+            "round": pol.round, "run": str(pol.run), "checkpoint": str(pol.checkpoint), "algo": pol.cfg.algo,
+            "seed": pol.cfg.seed, "versions": versions(),
+            "files": {"state_dict": "policy.pt", "torchscript": "policy.ts"}}
+
+
+def export(pol: TrainedPolicy, out: str | Path) -> list[Path]:
+    """Write policy.pt, policy.ts and policy.json into ``out``; the paths written."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    module = to_module(pol)
+    paths = [out / "policy.pt", out / "policy.ts", out / "policy.json"]
+    torch.save(module.state_dict(), paths[0])
+    with warnings.catch_warnings():  # torch 2.13 deprecates TorchScript; it is still what libtorch loads
+        warnings.simplefilter("ignore", DeprecationWarning)
+        torch.jit.script(module).save(str(paths[1]))
+    paths[2].write_text(json.dumps(describe(pol), indent=1) + "\n")
+    return paths
+
+
+def load_exported(out: str | Path) -> ExportedPolicy:
+    """The module of an export directory, from policy.json and policy.pt."""
+    out = Path(out)
+    spec = json.loads((out / "policy.json").read_text())
+    module = ExportedPolicy(PolicySpec(spec["obs_dim"], spec["act_dim"], tuple(spec["hidden"]), spec["activation"],
+                                       spec["output"]))
+    module.load_state_dict(torch.load(out / "policy.pt", weights_only=True))
+    return module.eval()
