@@ -71,8 +71,11 @@ def test_a_state_file_of_another_agent_is_refused(tmp_path):
     with pytest.raises(StateError, match="this agent is \\[1"):
         pool.agents[1].restore(state_io.load(path))
     (tmp_path / "bad.npz").write_bytes(b"not a state")
-    with pytest.raises(StateError, match="cannot read agent state"):
-        state_io.load(tmp_path / "bad.npz")
+    (tmp_path / "cut.npz").write_bytes(path.read_bytes()[:len(path.read_bytes()) // 2])  # a torn copy
+    (tmp_path / "empty.npz").write_bytes(b"")
+    for name in ("bad.npz", "cut.npz", "empty.npz"):
+        with pytest.raises(StateError, match="cannot read agent state"):
+            state_io.load(tmp_path / name)
 
 
 def test_resume_drops_the_rounds_after_the_point_and_reruns_them(tmp_path):

@@ -9,6 +9,7 @@ MjData inside it (``rollout.Sampler.state``): load only checkpoints you wrote.
 from __future__ import annotations
 
 import json
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -56,7 +57,7 @@ def load(path: str | Path) -> dict[str, Any]:
             for key in z.files:
                 if key != META:
                     _set(tree, key, z[key])
-    except (OSError, KeyError, ValueError, TypeError) as err:
+    except (OSError, EOFError, zipfile.BadZipFile, KeyError, ValueError, TypeError) as err:
         raise StateError(f"cannot read agent state {path}: {err!r}") from None
     return tree
 
