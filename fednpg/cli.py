@@ -141,6 +141,16 @@ def cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_init(args: argparse.Namespace) -> int:
+    """A fleet's run directory, for nodes started by hand or by the fleet's own launcher."""
+    from .launch import LaunchOptions, init_fleet
+    cfg = resolve(args)
+    opts = LaunchOptions(round_timeout_s=args.round_timeout, record=args.record)
+    for line in init_fleet(cfg, Path(args.out), opts):
+        print(line)
+    return 0
+
+
 def cmd_plot(args: argparse.Namespace) -> int:
     from .plot import plot_runs
     for path in plot_runs([Path(r) for r in args.runs], Path(args.out) if args.out else None):
@@ -214,6 +224,12 @@ def parser() -> argparse.ArgumentParser:
     ex.add_argument("--round", type=int, help="the checkpoint of this round (default: the newest)")
     ex.add_argument("--out", help="directory to write to (default: RUN/export/round_K)")
     ex.set_defaults(func=cmd_export)
+    i = sub.add_parser("init", help="a fleet's run directory: config, keys, round-0 checkpoint, node params")
+    add_run_options(i)
+    i.add_argument("--record", action=argparse.BooleanOptionalAction, default=False,
+                   help="the first round waits for one more subscriber (fednpg_recorder) on every topic")
+    i.add_argument("--round-timeout", type=float, default=300.0, help="seconds before a round closes without stragglers")
+    i.set_defaults(func=cmd_init)
     pl = sub.add_parser("plot", help="PNG reward and communication curves of runs")
     pl.add_argument("runs", nargs="+", help="run directories (runs sharing a config are one curve)")
     pl.add_argument("--out", help="directory for the PNGs (default: first run's plots/)")

@@ -207,6 +207,34 @@ def prepare(cfg: RunConfig, out: Path) -> None:
                              cfg.server, list(range(cfg.agents)), checkpoint_meta(cfg))
 
 
+def write_node_params(cfg: RunConfig, out: Path, opts: LaunchOptions) -> tuple[Path, list[Path]]:
+    """params/server.yaml and params/agent_<i>.yaml: (the server's, the agents' in id order)."""
+    server_p, agents_p = node_params(cfg, out, opts)
+    params = out / "params"
+    params.mkdir(exist_ok=True)
+    return (write_params(params / "server.yaml", server_p),
+            [write_params(params / f"agent_{p['agent_id']}.yaml", p) for p in agents_p])
+
+
+def init_fleet(cfg: RunConfig, out: Path, opts: LaunchOptions) -> list[str]:
+    """``prepare`` and every node's params file, for a fleet whose nodes are started by hand (or
+    by its own launcher); returns the lines that say how to start them."""
+    if (out / "config.yaml").exists():
+        raise ConfigError(f"{out} is a run directory already; pick a new one (or fednpg run --resume it)")
+    prepare(cfg, out)
+    params = write_node_params(cfg, out, opts)[0].parent
+    lines = [f"wrote {out}: config.yaml, keys/, checkpoints/round_000000.npz, params/ (server.yaml, "
+             f"agent_0.yaml ... agent_{cfg.agents - 1}.yaml)",
+             "server machine:", f"  fednpg_server --ros-args --params-file {params / 'server.yaml'}"]
+    if opts.record:
+        lines.append(f"  fednpg_recorder --out {out / 'traffic'}")
+    lines += [f"robot i: copy {params}/agent_<i>.yaml and {keys_dir(out)}/nodes/agent_<i>/ to it, then",
+              "  fednpg_agent --ros-args --params-file agent_<i>.yaml -r __ns:=/robot_<i> "
+              "-p keys_dir:=<its keys dir> -p state_dir:=<a directory for its saved state>",
+              f"afterwards: fednpg plot {out}; fednpg audit/replay {out / 'traffic'} (with the recorder)"]
+    return lines
+
+
 def run(cfg: RunConfig, out: str | Path, opts: LaunchOptions | None = None, progress: bool = True,
         resume: bool = False) -> int:
     """Start the federation, show progress from metrics.csv, tear down; exit status of the server.
@@ -224,9 +252,7 @@ def run(cfg: RunConfig, out: str | Path, opts: LaunchOptions | None = None, prog
     if not resume:
         prepare(cfg, out)
     env = {**ros_env(opts.domain_id), **opts.extra_env}
-    server_p, agents_p = node_params(cfg, out, opts)
-    params = out / "params"
-    params.mkdir(exist_ok=True)
+    server_params, agent_params = write_node_params(cfg, out, opts)
     fed = Federation(out, env)
     start = rounds_done(out) if resume else 0
     bar = Progress(cfg.iterations, start=start) if progress else None
@@ -235,14 +261,13 @@ def run(cfg: RunConfig, out: str | Path, opts: LaunchOptions | None = None, prog
     try:
         if opts.record:
             fed.start("recorder", "msgs_adapter.recorder", args=["--out", str(recording(out, resume))])
-        fed.start("server", "fednpg_server_node.node", write_params(params / "server.yaml", server_p))
+        fed.start("server", "fednpg_server_node.node", server_params)
         if opts.live_port:
             print(f"fednpg run: live view on ws://{opts.live_host}:{opts.live_port} (served by the server node; "
                   f"layout in docs/foxglove_layout.json)", file=sys.stderr)
-        for p in agents_p:
-            ns = ["--ros-args", "-r", f"__ns:=/robot_{p['agent_id']}"] if opts.namespaces else []
-            fed.start(f"agent_{p['agent_id']}", "fednpg_agent_node.node",
-                      write_params(params / f"agent_{p['agent_id']}.yaml", p), ns)
+        for i, path in enumerate(agent_params):
+            ns = ["--ros-args", "-r", f"__ns:=/robot_{i}"] if opts.namespaces else []
+            fed.start(f"agent_{i}", "fednpg_agent_node.node", path, ns)
         code = _monitor(fed, out / "metrics.csv", bar, start)
     except KeyboardInterrupt:
         print("fednpg run: interrupted, stopping every node", file=sys.stderr)
