@@ -34,7 +34,7 @@ from msgs_adapter.signing import Verifier
 
 from .runs import load_verifier
 
-BROADCAST_KINDS = ("global", "cgvec", "probe", "trial")
+BROADCAST_KINDS = ("global", "cgvec", "probe", "trial", "dual")
 
 
 @dataclass

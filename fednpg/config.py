@@ -21,7 +21,8 @@ from msgs_adapter.checks import ConfigError, positive
 AGENT_KEYS = {f.name for f in dataclasses.fields(AgentConfig)} - {"env_id", "algo"}
 SERVER_KEYS = {f.name for f in dataclasses.fields(ServerConfig)} - {"algo", "seed"}
 RUN_KEYS = {"env", "agents", "iterations", "seed", "algo", "keep_checkpoints", "checkpoint_every", "name"}
-# cg_iters/cg_tol exist on both sides: one setting drives the local and the distributed CG.
+# cg_iters/cg_tol exist on both sides: one setting drives the local and the distributed CG;
+# rho too: the agents' ADMM penalty, and the server's mirror of their dual steps.
 ALL_KEYS = AGENT_KEYS | SERVER_KEYS | RUN_KEYS
 
 

@@ -37,6 +37,8 @@ Design choices a user may want to know:
   reply that came after the round closed cannot be told apart yet (as with late updates).
 - With observation normalisation, every global's moments must be the merge of the
   moments the previous rounds' replies carried, like theta and y.
+- An agent that missed broadcasts asks (``resync``) for the y_i and lambda_i the server holds, and
+  the server's ``dual`` answer must be the replayed server's own mirror of them.
 - Signatures: with the fleet's public keys (``keys/`` of the run, or ``--keys``) every message
   is verified before anything else, as the nodes do; an unsigned or forged one is injected,
   named with the key that really signed it when that is one of the fleet's.
@@ -121,6 +123,7 @@ class Replayer:
         self.suspects: dict[int, list[Problem]] = defaultdict(list)   # round -> its anomalies
         self.closed: int | None = None       # last round replayed to its result
         self.unheard: set[int] = set()       # agents whose cached y_i (ADMM) the log has not shown yet
+        self.from_round_1 = False            # the log starts at round 1: the lambda_i mirror is whole
 
     def problem(self, p: Problem) -> None:
         self.report.problems.append(p)
@@ -141,6 +144,7 @@ class Replayer:
             state = ServerState(first.rows[0].copy(), first.rows[1].copy(), k - 1, rng.bit_generator.state,
                                 obs=first.moments)
             self.server = FedServer(self.cfg, self.agent_ids, state)
+            self.from_round_1 = k == 1  # else the mirror of each lambda_i misses the first rounds
             if k > 1 and self.cfg.algo == "admm":
                 self.unheard = set(self.agent_ids)
                 self.problem(Problem(k, "note", "the log starts after round 1: y averages the latest y_i of every "
@@ -164,7 +168,33 @@ class Replayer:
             return
         self.server.open_round()
         self._check_selection(k, first)
-        self._phases(k, broadcasts, updates, after)
+        self._phases(k, broadcasts, self._resyncs(k, broadcasts, updates), after)
+
+    def _resyncs(self, k: int, broadcasts: list[Envelope], updates: list[Upd]) -> list[Upd]:
+        """An agent's resync and the server's dual answer: the y_i and lambda_i it handed over
+        must be the replayed server's mirror (known when the log starts at round 1). Returns the
+        round's other updates."""
+        srv = self.server
+        assert srv is not None
+        asks = [u for u in updates if u.kind == "resync" and u.env is not None]
+        for u in asks:
+            expected = srv.resync(u.env)
+            recorded = [b for b in broadcasts if b.kind == "dual" and b.extra.get("to") == str(u.agent)]
+            self.report.broadcasts += len(recorded)
+            if isinstance(expected, str):
+                self.problem(Problem(k, "injected", expected, u.agent))
+            elif not recorded:
+                self.problem(Problem(k, "note", "asked for its dual state; the answer is not in the log", u.agent,
+                                     fatal=False))
+            elif self.from_round_1:
+                for b in recorded:
+                    self._compare(k, b, list(expected.rows), f"y_i, lambda_i handed to agent {u.agent}")
+        asked = {str(u.agent) for u in asks}
+        for b in broadcasts:
+            if b.kind == "dual" and b.extra.get("to") not in asked:
+                self.problem(Problem(k, "note", f"dual state sent to agent {b.extra.get('to')}, which the log "
+                                                f"does not show asking for it", fatal=False))
+        return [u for u in updates if u.kind != "resync"]
 
     def _check_selection(self, k: int, g: Envelope) -> None:
         assert self.server is not None

@@ -20,6 +20,7 @@ from fednpg_server_node.live import LiveView
 from fednpg_server_node.run_log import Progress, RunRecorder
 from fednpg_server_node.server import FedServer, RoundResult
 from msgs_adapter.checks import ConfigError
+from msgs_adapter.envelope import Envelope
 
 from .config import RunConfig
 from .pool import AgentPool
@@ -47,14 +48,26 @@ def run_round(pool: AgentPool, server: FedServer) -> RoundResult:
     """One round, every phase: broadcast, local steps, aggregation."""
     msg = server.open_round()
     while True:
-        for reply in pool.handle(msg):
-            reason = server.offer(reply)
-            if reason is not None:
-                raise RuntimeError(f"in-process update rejected: {reason}")
+        _deliver(pool, server, msg)
         nxt = server.close_phase()
         if isinstance(nxt, RoundResult):
             return nxt
         msg = nxt if nxt is not None else msg
+
+
+def _deliver(pool: AgentPool, server: FedServer, msg: Envelope) -> None:
+    """A broadcast to every agent, and their replies to the server. An agent behind the server
+    (restored from an older state) asks for its dual state first, as over ROS."""
+    for reply in pool.handle(msg):
+        if reply.kind == "resync":
+            dual = server.resync(reply)
+            if isinstance(dual, str):
+                raise RuntimeError(f"in-process resync refused: {dual}")
+            _deliver(pool, server, dual)
+            continue
+        reason = server.offer(reply)
+        if reason is not None:
+            raise RuntimeError(f"in-process update rejected: {reason}")
 
 
 def _points(out: Path) -> Path:

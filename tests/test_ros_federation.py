@@ -83,6 +83,42 @@ def test_killed_agent_costs_a_deadline_per_round_and_never_a_stall(tmp_path):
     assert not our_processes(out)
 
 
+def test_an_agent_back_after_missed_rounds_catches_up_its_dual_steps(tmp_path):
+    """kill -9 an agent, let two rounds pass without it, start it again: it continues from its
+    saved state, asks the server for the y_i and lambda_i it missed, and answers the same round.
+    Then every agent's lambda_i is the server's mirror bit for bit, so sum lambda_i = 0."""
+    from fednpg_agent_node import state_io
+    cfg = from_dict({**SWIMMER_3, "iterations": 7, "steps": 300})
+    out = tmp_path / "run"
+    prepare(cfg, out)
+    server_p, agents_p = node_params(cfg, out, LaunchOptions(round_timeout_s=3.0))
+    fed = Federation(out, ros_env(fresh_domain()))
+    (out / "params").mkdir()
+    params = [write_params(out / "params" / f"agent_{p['agent_id']}.yaml", p) for p in agents_p]
+    try:
+        fed.start("server", "fednpg_server_node.node", write_params(out / "params" / "server.yaml", server_p))
+        for i, path in enumerate(params):
+            fed.start(f"agent_{i}", "fednpg_agent_node.node", path)
+        wait_for(lambda: len(metrics_rows(out)) >= 2, 120, "round 2")
+        os.killpg(fed.procs["agent_1"].pid, signal.SIGKILL)
+        gone = len(metrics_rows(out))
+        wait_for(lambda: len(metrics_rows(out)) >= gone + 2, 120, "two rounds without agent 1")
+        fed.start("agent_1", "fednpg_agent_node.node", params[1])
+        assert fed.procs["server"].wait(timeout=180) == 0
+    finally:
+        fed.stop()
+        fed.clean_shm()
+    rows = metrics_rows(out)
+    back = [int(r["round"]) for r in rows if r["participants"] == "3" and int(r["round"]) > gone + 2]
+    assert back and back[-1] == cfg.iterations, [(r["round"], r["participants"]) for r in rows]
+    assert "missed broadcasts since round" in (out / "logs" / "server.log").read_text()
+    final = checkpoint.load(checkpoint.path_for(out / "checkpoints", cfg.iterations))[0]
+    lam = {i: state_io.load(sorted((out / "agents" / f"agent_{i}").glob("round_*.npz"))[-1])["strategy"]["admm"]["lam"]
+           for i in range(3)}
+    assert all(np.array_equal(lam[i], final.lam_agents[i]) for i in range(3))
+    assert np.abs(sum(lam.values())).max() < 1e-12 * max(1.0, max(np.abs(v).max() for v in lam.values()))
+
+
 def test_sigkill_of_the_launcher_leaves_no_node_behind(tmp_path):
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "fednpg.cli", "run", "--agents", "2", "--iterations", "100000", "--steps", "300",

@@ -146,23 +146,6 @@ def test_existing_run_is_not_overwritten(tmp_path, capsys):
     assert (tmp_path / "r" / "metrics.csv").read_text() == before
 
 
-def test_an_agent_that_misses_a_broadcast_says_so():
-    """A missed broadcast is a missed dual update: the agent cannot repair it, it must say it."""
-    pool, server = build(from_dict({**SMALL, "agents": 2, "fraction": 0.5, "step": "paper"}))
-    agents = pool.agents
-    log: list[str] = []
-    agents[0].strategy.log = log.append
-    for _ in range(3):
-        msg = server.open_round()
-        for agent in agents:
-            if agent.id == 1 or msg.round != 2:  # agent 0 does not hear round 2's broadcast
-                reply = agent.handle(msg)
-                if reply is not None:
-                    server.offer(reply)
-        server.close_phase()
-    assert log == ["agent 0: missed the broadcast of round 2: its lambda_i misses 1 dual update(s)"]
-
-
 @pytest.mark.parametrize("algo", ["admm", "fednpg-cg", "fedppo"])
 def test_observation_normalisation_merges_every_batch_and_costs_o_obs_dim(tmp_path, algo):
     """With obs_norm the server's moments count every observation every agent sampled, every

@@ -66,7 +66,8 @@ class FedAgent:
         self.round = -1          # the round of this agent's last local step
         self.heard = -1          # the newest global broadcast it has taken
         self.report: RoundReport | None = None
-        self._replies: dict[tuple, Envelope | None] = {}  # this round's replies, by (round, kind, it)
+        self._replies: dict[tuple, Envelope | None] = {}  # this round's replies, by ``_key``
+        self._held: Envelope | None = None  # a global answered once the server's dual state is in
 
     @property
     def d(self) -> int:
@@ -99,6 +100,7 @@ class FedAgent:
                                                                self.cfg.damping)
             self._direction = st["direction"]
             self.round, self.heard, self._replies, self.report = int(st["round"]), int(st["heard"]), {}, None
+            self._held = None
         except (KeyError, TypeError, ValueError) as err:
             raise StateError(f"agent {self.id}: state does not fit: {err!r}") from None
 
@@ -110,7 +112,7 @@ class FedAgent:
         and the ADMM state, advance once per round. An older global (a replay of a recorded,
         validly signed one) is refused: it would take the dual step twice.
         """
-        key = (msg.round, msg.kind, msg.extra.get("it"))
+        key = _key(msg)
         if key in self._replies:
             return self._replies[key]
         if msg.kind == "global" and msg.round <= self.heard:
@@ -130,8 +132,15 @@ class FedAgent:
             if moments is not None and moments.mean.size != self.spec.obs_dim:
                 raise EnvelopeError(f"broadcast has moments of {moments.mean.size} observation dims, "
                                     f"this agent's env has {self.spec.obs_dim}")
+            if self.strategy.needs_resync(msg):
+                self._held = msg
+                self.log(f"agent {self.id}: the broadcast of round {msg.round} follows round {self.heard}'s: "
+                         f"asking the server for the y_i and lambda_i it holds")
+                return make("resync", self.cfg.algo, msg.round, np.array([float(self.heard)]), agent=self.id)
             self.strategy.observe(self.id, msg)
-            return self._local_step(msg.round, msg.rows[0], msg.rows[1], moments) if self._asked(msg) else None
+            return self._answer_global(msg)
+        if msg.kind == "dual":
+            return self._take_over(msg)
         if not self._asked(msg):
             return None
         if self.problem is None or msg.round != self.round:
@@ -148,6 +157,22 @@ class FedAgent:
             gains, kls = self.problem.line(self._direction, msg.rows[0])
             return make("lsgain", self.cfg.algo, msg.round, [gains, kls], agent=self.id)
         return self.strategy.answer(self.id, msg, self.problem)
+
+    def _answer_global(self, msg: Envelope) -> Envelope | None:
+        return self._local_step(msg.round, msg.rows[0], msg.rows[1], msg.moments) if self._asked(msg) else None
+
+    def _take_over(self, msg: Envelope) -> Envelope | None:
+        """The server's answer to this agent's resync: take the state, then answer the held global
+        (and a re-sent copy of it gets that answer too, from the cache)."""
+        if msg.extra.get("to") != str(self.id):
+            return None
+        held = self._held
+        if held is None or msg.round != held.round or msg.d != self.d:
+            raise EnvelopeError(f"dual state for round {msg.round}, but this agent asked for none of that round")
+        self.strategy.take_over(msg)
+        self._held = None
+        reply = self._replies[_key(held)] = self._answer_global(held)
+        return reply
 
     def _asked(self, msg: Envelope) -> bool:
         named = msg.extra.get("agents")
@@ -194,3 +219,8 @@ def limit_threads(n: int = 1) -> None:
     """
     torch.set_num_threads(n)
     threadpool_limits(n)
+
+
+def _key(msg: Envelope) -> tuple:
+    """A broadcast's identity for the reply cache: round, kind, CG iteration, addressee."""
+    return msg.round, msg.kind, msg.extra.get("it"), msg.extra.get("to")

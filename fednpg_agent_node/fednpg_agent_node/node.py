@@ -160,14 +160,14 @@ class AgentNode(Node):
             self.pub.publish(to_msg(self.signer.sign(reply) if self.signer else reply))
             self.answered = (env.round, env.kind)
             self.telemetry.report()
-        if self.ring is not None and (reply is not None or env.kind == "global"):
+        if self.ring is not None and (reply is not None or env.kind in ("global", "dual")):
             # after the reply is out (durability never delays a round); a global this agent was
-            # not selected for still moved its dual variable
+            # not selected for still moved its dual variable, and a dual message may have set it
             self.ring.save(env.round, self.agent.state())
         if reply is None:
             return
         rep = self.agent.report
-        if rep is not None and rep.round == env.round and env.kind == "global":
+        if rep is not None and rep.round == env.round and env.kind in ("global", "dual"):
             self.metrics.publish(String(data=json.dumps({
                 "agent": self.agent.id, "round": rep.round, "returns": rep.episode_returns, "env_steps": rep.env_steps,
                 "timings_s": rep.timings, "cg_iterations": rep.cg_iterations})))

@@ -39,12 +39,14 @@ def atomic_savez(path: str | Path, arrays: dict[str, np.ndarray], info: dict) ->
 
 def save(path: str | Path, state: ServerState, meta: dict | None = None) -> Path:
     """Write ``state`` (and free-form ``meta``) to ``path`` atomically."""
-    ids = sorted(state.y_agents)
+    ids, lam_ids = sorted(state.y_agents), sorted(state.lam_agents)
     info = {"round": state.round, "rng_state": state.rng_state, "rejected": dict(state.rejected),
-            "used": state.used, "y_agent_ids": ids, "meta": meta or {}}
+            "used": state.used, "y_agent_ids": ids, "lam_agent_ids": lam_ids, "meta": meta or {}}
     y_agents = np.array([state.y_agents[a] for a in ids]).reshape(len(ids), state.theta.size)
+    lam_agents = np.array([state.lam_agents[a] for a in lam_ids]).reshape(len(lam_ids), state.theta.size)
     obs = state.obs.vector() if state.obs is not None else np.zeros(0)
-    return atomic_savez(path, {"theta": state.theta, "y": state.y, "y_agents": y_agents, "obs": obs}, info)
+    return atomic_savez(path, {"theta": state.theta, "y": state.y, "y_agents": y_agents, "lam_agents": lam_agents,
+                               "obs": obs}, info)
 
 
 def load(path: str | Path) -> tuple[ServerState, dict]:
@@ -56,14 +58,18 @@ def load(path: str | Path) -> tuple[ServerState, dict]:
             info = json.loads(z["info"].tobytes().decode())
             ids, used = [int(a) for a in info["y_agent_ids"]], [int(a) for a in info["used"]]
             obs = Moments.from_vector(z["obs"]) if "obs" in z and z["obs"].size else None
+            # checkpoints from before the server mirrored lambda_i have none
+            lam_ids = [int(a) for a in info.get("lam_agent_ids", [])]
+            lam_agents = z["lam_agents"].astype(np.float64) if lam_ids else np.zeros((0, theta.size))
     except (OSError, EOFError, zipfile.BadZipFile, KeyError, ValueError, TypeError) as err:
         raise CheckpointError(f"cannot read checkpoint {path}: {err!r}") from None
     if (theta.shape != y.shape or theta.ndim != 1 or not np.isfinite(theta).all()
-            or y_agents.shape != (len(ids), theta.size)):
+            or y_agents.shape != (len(ids), theta.size) or lam_agents.shape != (len(lam_ids), theta.size)):
         raise CheckpointError(f"checkpoint {path} is corrupt: theta {theta.shape}, y {y.shape}, "
-                              f"y_agents {y_agents.shape} for {len(ids)} agent(s)")
+                              f"y_agents {y_agents.shape} for {len(ids)} agent(s), "
+                              f"lam_agents {lam_agents.shape} for {len(lam_ids)}")
     state = ServerState(theta, y, int(info["round"]), info["rng_state"], Counter(info["rejected"]),
-                        dict(zip(ids, y_agents)), used, obs)
+                        dict(zip(ids, y_agents)), used, obs, dict(zip(lam_ids, lam_agents)))
     return state, info["meta"]
 
 

@@ -23,6 +23,7 @@ class ServerConfig:
     #                           longer than this x the round's median (0: off; needs 3+ replies)
     cg_iters: int = 10        # fednpg-cg: CG iterations, each one O(d) round trip
     cg_tol: float = 1e-10
+    rho: float = 0.1          # admm: the agents' penalty, for the server's mirror of their lambda_i
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -41,6 +42,7 @@ class ServerConfig:
         positive("min_agents", self.min_agents, integer=True)
         positive("cg_iters", self.cg_iters, integer=True)
         positive("cg_tol", self.cg_tol)
+        positive("rho", self.rho)
         if self.screen != 0.0:
             in_range("screen", self.screen, 1.0, 1e9)
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:

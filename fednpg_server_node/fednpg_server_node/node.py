@@ -149,6 +149,13 @@ class ServerNode(Node):
             self.server.reject(forged.split(":")[0], forged)
             self._publish_status()
             return
+        if env.kind == "resync":  # an agent that missed broadcasts: hand it its y_i and lambda_i
+            out = self.server.resync(env)
+            if isinstance(out, str):
+                self._publish_status()
+            else:
+                self.pub.publish(to_msg(self.signer.sign(out) if self.signer else out))
+            return
         if self.server.offer(env) is not None:
             self._publish_status()
         elif self.server.phase_complete():

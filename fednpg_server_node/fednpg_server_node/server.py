@@ -77,6 +77,9 @@ class ServerState:
     whose messages formed the last round's result; the next broadcast names them, so an
     agent knows whether the server holds its new y_i. ``obs`` are the observation moments
     merged from every batch so far (``obs_norm``); the next broadcast carries them.
+    ``lam_agents`` mirrors each agent's lambda_i (ADMM): the server takes every agent's dual
+    step at every broadcast with the same operands, bit for bit, so it can hand an agent
+    that missed broadcasts the lambda_i it would hold (``resync``).
     """
 
     theta: np.ndarray
@@ -87,6 +90,7 @@ class ServerState:
     y_agents: dict[int, np.ndarray] = field(default_factory=dict)
     used: list[int] = field(default_factory=list)
     obs: Moments | None = None
+    lam_agents: dict[int, np.ndarray] = field(default_factory=dict)
 
 
 class FedServer:
@@ -144,7 +148,30 @@ class FedServer:
             self.selected = list(self.agent_ids)
         self.round_open = True
         self.expect_kind = self.strategy.uplink_kind
+        self.strategy.on_broadcast(self.state)
         return self._send(self._global(rnd, self.selected))
+
+    def resync(self, msg: Envelope) -> Envelope | str:
+        """An agent that missed broadcasts asks for its state: the ``dual`` broadcast to it, or
+        the reason (counted) why not. Only for the open round: the state is the one its
+        broadcast left."""
+        who = f"agent {msg.agent} round {msg.round} kind={msg.kind}"
+        if msg.agent not in self.agent_ids:
+            return self.reject("unknown agent", f"unknown agent: {who} is not in {self.agent_ids}")
+        if not self.round_open or msg.round != self.current_round:
+            return self.reject("stale", f"stale: {who}, server is at round {self.current_round}")
+        rows = self.strategy.agent_state(self.state, msg.agent)
+        if rows is None:
+            return self.reject("wrong algo", f"wrong algo: {who}: the server keeps no lambda_i of this agent "
+                                             f"({self.cfg.algo}, or a checkpoint from before lambda_i was mirrored)")
+        member = bool(rows)
+        zeros = np.zeros(self.d)
+        out = make("dual", self.cfg.algo, msg.round, list(rows) if member else [zeros, zeros],
+                   to=str(msg.agent), member=str(int(member)))
+        self.downlink += out.payload_bytes
+        self.log(f"round {msg.round}: agent {msg.agent} missed broadcasts since round {int(msg.rows[0][0])}: "
+                 f"sent it {'its y_i and lambda_i' if member else 'that it is not in the consensus yet'}")
+        return out
 
     def closing(self) -> Envelope:
         """The final broadcast (``done=1``): the last theta, y and moments, and the agents stop."""

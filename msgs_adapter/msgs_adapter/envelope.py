@@ -38,8 +38,11 @@ KIND_ROWS: dict[str, int | None] = {
     "curv": 1,     # agent -> server: y^T (H_i + damping I) y (1 wide)
     "trial": 1,    # server -> agents: the step lengths s_j to try along y (n wide)
     "lsgain": 2,   # agent -> server: surrogate gains, then mean KLs, at each s_j (n wide)
+    # ADMM's catch-up of an agent that missed broadcasts (docs/algorithm.md, "rejoining"):
+    "resync": 1,   # agent -> server: the last round it heard before this one (1 wide)
+    "dual": 2,     # server -> that agent (to=): its y_i and lambda_i as the server holds them
 }
-AGENT_KINDS = frozenset({"update", "hessian", "grad", "fvp", "delta", "curv", "lsgain"})
+AGENT_KINDS = frozenset({"update", "hessian", "grad", "fvp", "delta", "curv", "lsgain", "resync"})
 STATS_KINDS = frozenset({"global", "update", "hessian", "grad", "delta"})  # may end with a stats block
 MAX_TRIALS = 64    # widest trial an agent evaluates (the server's ls_steps is at most this)
 

@@ -26,14 +26,21 @@ class AdmmAgent(AgentStrategy):
         self._heard = int(st["heard"])
 
     def observe(self, agent: int, msg: Envelope) -> None:
-        if 0 <= self._heard < msg.round - 1:
-            first, last = self._heard + 1, msg.round - 1
-            rounds = f"round {first}" if first == last else f"rounds {first}-{last}"
-            self.log(f"agent {agent}: missed the broadcast of {rounds}: its lambda_i misses "
-                     f"{last - first + 1} dual update(s)")
         self._heard = msg.round
         used = str(agent) in msg.extra.get("used", "").split(",")
         self.admm.observe(msg.rows[1], self.cfg.rho, used)
+
+    def needs_resync(self, msg: Envelope) -> bool:
+        """It missed a global (a partition, a restart from an older state, or none at all after
+        round 1): its lambda_i lacks dual steps and its y_i may not be the one the server holds,
+        so sum_i lambda_i = 0 would break. The server's mirror has both (``resync``)."""
+        return msg.round > 1 and self._heard < msg.round - 1
+
+    def take_over(self, msg: Envelope) -> None:
+        member = msg.extra.get("member") == "1"
+        self.admm.restore({"y_i": msg.rows[0] if member else None, "lam": msg.rows[1] if member else None,
+                           "pending": None})
+        self._heard = msg.round
 
     def uplink(self, agent: int, rnd: int, prob: LocalProblem, theta: np.ndarray, y: np.ndarray,
                extra: dict) -> Envelope:

@@ -36,6 +36,14 @@ class AgentStrategy:
     def observe(self, agent: int, msg: Envelope) -> None:
         """Every global broadcast, whether or not this agent is selected (ADMM's dual step)."""
 
+    def needs_resync(self, msg: Envelope) -> bool:
+        """Must this agent take its state over from the server before it answers this global?"""
+        return False
+
+    def take_over(self, msg: Envelope) -> None:
+        """The server's ``dual`` message: the state this agent would hold had it missed nothing."""
+        raise EnvelopeError(f"algo={self.cfg.algo} agents keep no state the server hands over")
+
     def uplink(self, agent: int, rnd: int, prob: LocalProblem, theta: np.ndarray, y: np.ndarray,
                extra: dict) -> Envelope:
         """The round's first reply; pass ``extra`` (label values, and the ``stats`` block of

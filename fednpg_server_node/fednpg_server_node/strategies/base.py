@@ -52,3 +52,11 @@ class ServerStrategy:
     def next(self, state, received: dict[int, Envelope], missing: list[int]) -> Outcome:
         """A later phase this strategy asked for has closed."""
         raise NotImplementedError(f"{self.cfg.algo} has no later phases")
+
+    def on_broadcast(self, state) -> None:
+        """A global broadcast of ``state.y`` is about to go out (agents take their dual step)."""
+
+    def agent_state(self, state, agent: int):
+        """What an agent that missed broadcasts must take over: (y_i, lambda_i), () if the
+        agent is not in the consensus yet, or None if this algorithm keeps no such state."""
+        return None
