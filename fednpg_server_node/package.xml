@@ -11,6 +11,10 @@
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>msgs_adapter</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
+  <!-- launch/federation.launch.py; it also starts fednpg_agent_node, which is not declared
+       here because that package depends on this one (a cycle colcon refuses) -->
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
 
   <export>
     <build_type>ament_python</build_type>

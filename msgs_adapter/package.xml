@@ -9,8 +9,14 @@
 
   <exec_depend>rclpy</exec_depend>
   <exec_depend>std_msgs</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+  <!-- the system package (rosdep has no pip key for it); Ubuntu 24.04's is 41.x, which has
+       every Ed25519 call signing.py makes -->
   <exec_depend>python3-cryptography</exec_depend>
+  <!-- rosdep has no key for the mcap package itself: mcap-ros2-support (pip) depends on it -->
+  <exec_depend>mcap-ros2-support</exec_depend>
 
   <export>
     <build_type>ament_python</build_type>

@@ -1,11 +1,15 @@
 """colcon builds the three ament_python packages and puts the node executables where
-``ros2 run`` looks for them (install/<pkg>/lib/<pkg>/)."""
+``ros2 run`` looks for them (install/<pkg>/lib/<pkg>/); their package.xml files declare what
+rosdep must install for a system Jazzy (Python 3.12), which pyproject allows."""
 from __future__ import annotations
 
+import ast
 import os
 import shutil
 import subprocess
 import sys
+import tomllib
+import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import pytest
@@ -39,3 +43,45 @@ def test_colcon_build_installs_node_executables(tmp_path):
            "PYTHONPATH": os.pathsep.join(site + [os.environ.get("PYTHONPATH", "")])}
     run = subprocess.run([str(exe), "--ros-args", "-p", "steps:=0"], capture_output=True, text=True, env=env, timeout=60)
     assert run.returncode == 2 and "steps must be a positive integer" in run.stderr
+
+
+# rosdep key of each third-party import (ros/rosdistro rosdep/*.yaml; None: no key exists).
+# A package the other two provide is its own key; the standard library needs none.
+ROSDEP_KEYS = {"rclpy": "rclpy", "std_msgs": "std_msgs", "rcl_interfaces": "rcl_interfaces", "launch": "launch",
+               "launch_ros": "launch_ros", "numpy": "python3-numpy", "yaml": "python3-yaml",
+               "cryptography": "python3-cryptography", "mcap": "mcap-ros2-support",
+               "zstandard": "mcap-ros2-support",  # mcap's own dependency
+               "torch": "python3-pytorch-pip",
+               "gymnasium": "python3-gymnasium-pip", "mujoco": "python3-mujoco-pip", "threadpoolctl": None,
+               **{pkg: pkg for pkg in PACKAGES}}
+
+
+def imported_modules(pkg_dir: Path) -> set[str]:
+    """Top-level names every .py file of a package (launch files included) imports."""
+    names: set[str] = set()
+    for path in pkg_dir.rglob("*.py"):
+        if path.name == "setup.py":
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                names.update(a.name.split(".")[0] for a in node.names)
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                names.add(node.module.split(".")[0])
+    return names - set(sys.stdlib_module_names)
+
+
+@pytest.mark.parametrize("pkg", list(PACKAGES))
+def test_package_xml_declares_every_import(pkg):
+    """`rosdep install --from-paths .` on a system Jazzy install must bring what the code imports."""
+    declared = {e.text for e in ET.parse(ROOT / pkg / "package.xml").getroot().iter("exec_depend")}
+    wanted = {ROSDEP_KEYS[m] for m in imported_modules(ROOT / pkg)} - {None, pkg}
+    if pkg == "fednpg_server_node":
+        wanted.discard("fednpg_agent_node")  # only its launch file, and that package depends on this one
+    assert wanted <= declared, sorted(wanted - declared)
+    assert declared <= set(ROSDEP_KEYS.values()), sorted(declared - set(ROSDEP_KEYS.values()))
+
+
+def test_python_312_is_allowed_for_a_system_jazzy():
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    assert project["requires-python"] == ">=3.11"
+    assert any(dep.startswith("ros-jazzy-rclpy") for dep in project["optional-dependencies"]["ros"])
