@@ -1,9 +1,10 @@
 """Agent-side hyperparameters, with the paper's per-task defaults (Table: hyperparameters)."""
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
-from msgs_adapter.checks import ConfigError, in_range, one_of, positive
+from msgs_adapter.checks import ConfigError, ParamDoc, in_range, one_of, positive
 
 from .policy import MEAN_OUTPUTS
 
@@ -66,3 +67,38 @@ class AgentConfig:
         in_range("gae_lambda", self.gae_lambda, 0.0, 1.0)
         in_range("damping", self.damping, 0.0, 1e6)
         in_range("ppo_clip", self.ppo_clip, 0.0, 1.0, lo_open=True)
+
+
+# Each AgentConfig field is an agent node parameter; this is its descriptor's text and range.
+AGENT_DOCS: dict[str, ParamDoc] = {
+    "env_id": ParamDoc("gymnasium task the agent simulates, e.g. Swimmer-v4 (the other defaults follow it)"),
+    "algo": ParamDoc("admm | fednpg | fednpg-cg | fedppo, as the server's"),
+    "hidden": ParamDoc("policy MLP hidden layer sizes; with env_id they fix d, which must be the server's"),
+    "steps": ParamDoc("T: env steps this agent samples per round"),
+    "gamma": ParamDoc("discount factor", 0.0, 1.0),
+    "gae_lambda": ParamDoc("GAE lambda", 0.0, 1.0),
+    "rho": ParamDoc("ADMM penalty rho"),
+    "damping": ParamDoc("added to the diagonal of every local Fisher H_i", 0.0, 1e6),
+    "cg_iters": ParamDoc("CG iterations of the local solve"),
+    "cg_tol": ParamDoc("CG residual tolerance"),
+    "cg_warm_start": ParamDoc("ADMM's local CG starts from the previous y_i instead of 0"),
+    "normalize_adv": ParamDoc("normalise advantages within each batch"),
+    "mean_output": ParamDoc("output function of the Gaussian mean: linear | tanh"),
+    "critic_lr": ParamDoc("critic learning rate"),
+    "critic_epochs": ParamDoc("critic epochs per round"),
+    "critic_minibatch": ParamDoc("critic minibatch size"),
+    "critic_normalize_targets": ParamDoc("critic fits normalised value targets"),
+    "obs_clip": ParamDoc("normalised observations are clipped to +- this"),
+    "max_dense_d": ParamDoc("standard FedNPG sends a d x d H_i: refuse to run beyond this d"),
+    "ppo_clip": ParamDoc("FedPPO ratio clip", 0.0, 1.0),
+    "ppo_epochs": ParamDoc("FedPPO epochs per round"),
+    "ppo_minibatch": ParamDoc("FedPPO minibatch size"),
+    "ppo_lr": ParamDoc("FedPPO learning rate"),
+}
+
+
+def parameter_defaults(env_id: str) -> dict:
+    """Every AgentConfig field but env_id, at the defaults of that task (tuples as lists)."""
+    task = {k: v for k, v in task_defaults(env_id).items() if k != "iterations"}
+    fields = dataclasses.asdict(AgentConfig(env_id=env_id, **task))
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in fields.items() if k != "env_id"}

@@ -6,7 +6,6 @@ with the core's local step, and publishes timings and returns on its metrics top
 """
 from __future__ import annotations
 
-import dataclasses
 import json
 import sys
 import time
@@ -24,46 +23,51 @@ from msgs_adapter import qos  # noqa: E402
 from msgs_adapter.checks import ConfigError  # noqa: E402
 from msgs_adapter.codec import from_msg, to_msg  # noqa: E402
 from msgs_adapter.envelope import EnvelopeError  # noqa: E402
-from msgs_adapter.node_main import guarded, keys, run_node  # noqa: E402
+from msgs_adapter.checks import ParamDoc  # noqa: E402
+from msgs_adapter.node_main import SHARED_PARAMS, guarded, keys, run_node  # noqa: E402
+from msgs_adapter.params import declare, refuse_changes  # noqa: E402
 from msgs_adapter.signing import SERVER, principal  # noqa: E402
 from msgs_adapter.telemetry import OK, WARN, Telemetry  # noqa: E402
 from msgs_adapter.throttle import RateLimitedLog  # noqa: E402
 
 from .agent import FedAgent, limit_threads  # noqa: E402
-from .config import AgentConfig, task_defaults  # noqa: E402
+from .config import AGENT_DOCS, AgentConfig, parameter_defaults  # noqa: E402
 from .state_io import StateRing  # noqa: E402
 from .state_io import load as load_state  # noqa: E402
 
 WARN_S = 10.0  # how long a refused broadcast keeps the agent's health at WARN
 MATCH_TIMEOUT_S = 10.0  # the longest the first reply waits for its subscribers to match
+NODE_PARAMS = {
+    "agent_id": (0, ParamDoc("this robot's agent id; its key is agent_<id>.key")),
+    "seed": (0, ParamDoc("the federation's seed (this agent's streams derive from it and agent_id)")),
+    "env_id": ("Swimmer-v4", AGENT_DOCS["env_id"]),
+    "state_dir": ("", ParamDoc("directory where the agent saves its state after every reply, to resume "
+                               "('': not saved)")),
+    "extra_subscribers": (0, ParamDoc("listeners besides the server (a recorder) its first reply waits for")),
+    **SHARED_PARAMS,
+}
 
 
 class AgentNode(Node):
     def __init__(self) -> None:
         super().__init__("fednpg_agent")
-        self.declare_parameter("agent_id", 0)
-        self.declare_parameter("seed", 0)
-        self.declare_parameter("env_id", "Swimmer-v4")
-        self.declare_parameter("global_topic", qos.GLOBAL_TOPIC)
-        self.declare_parameter("keys_dir", "")
-        self.declare_parameter("allow_unsigned", False)
-        self.declare_parameter("state_dir", "")
-        self.declare_parameter("extra_subscribers", 0)
-        agent_id = self.get_parameter("agent_id").value
-        seed = self.get_parameter("seed").value
+        p = declare(self, NODE_PARAMS)
+        agent_id, seed = p["agent_id"], p["seed"]
         if agent_id < 0 or seed < 0:
             raise ConfigError(f"agent_id and seed must be non-negative, got {agent_id}, {seed}")
-        self.agent = FedAgent(agent_id, self._config(), seed, log=self.get_logger().warning)
+        defaults = parameter_defaults(p["env_id"])
+        cfg = AgentConfig(env_id=p["env_id"], **declare(self, {k: (v, AGENT_DOCS[k]) for k, v in defaults.items()}))
+        refuse_changes(self)
+        self.agent = FedAgent(agent_id, cfg, seed, log=self.get_logger().warning)
         self.seed = seed
         self.signer, self.verifier = keys(self, principal(agent_id), [SERVER])
         self.throttled = RateLimitedLog(self.get_logger().warning)
-        state_dir = self.get_parameter("state_dir").value
-        self.ring = StateRing(Path(state_dir) / f"agent_{agent_id}") if state_dir else None
+        self.ring = StateRing(Path(p["state_dir"]) / f"agent_{agent_id}") if p["state_dir"] else None
         self.restored = self.ring is None  # with a ring: restore (or not) at the first broadcast
         self.pub = self.create_publisher(Float64MultiArray, qos.update_topic(agent_id), qos.large_vectors())
         self.metrics = self.create_publisher(String, qos.metrics_topic(agent_id), qos.metrics())
         self.register = self.create_publisher(String, qos.REGISTER_TOPIC, qos.registration())
-        self.create_subscription(Float64MultiArray, self.get_parameter("global_topic").value,
+        self.create_subscription(Float64MultiArray, p["global_topic"],
                                  self._on_global, qos.large_vectors())
         info = {"agent": agent_id, "d": self.agent.d, "update_topic": self.pub.topic_name,
                 "metrics_topic": self.metrics.topic_name, "node": self.get_fully_qualified_name()}
@@ -74,19 +78,6 @@ class AgentNode(Node):
         self.telemetry = Telemetry(self, self._health, hardware_id=f"agent_{agent_id}")
         self.get_logger().info(f"agent {agent_id}: {self.agent.cfg.env_id} {self.agent.cfg.algo} d={self.agent.d}, "
                                f"publishing on {self.pub.topic_name}")
-
-    def _config(self) -> AgentConfig:
-        """Every AgentConfig field is a declared parameter; task defaults follow env_id."""
-        env_id = self.get_parameter("env_id").value
-        base = dataclasses.asdict(AgentConfig(env_id=env_id, **{k: v for k, v in task_defaults(env_id).items()
-                                                                 if k != "iterations"}))
-        values = {"env_id": env_id}
-        for name, default in base.items():
-            if name == "env_id":
-                continue
-            self.declare_parameter(name, list(default) if isinstance(default, tuple) else default)
-            values[name] = self.get_parameter(name).value
-        return AgentConfig(**values)
 
     def _restore(self, rnd: int) -> None:
         """Continue from the state saved after this agent's last reply before round ``rnd``."""

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from msgs_adapter.checks import ConfigError, in_range, one_of, positive
+from msgs_adapter.checks import ConfigError, ParamDoc, in_range, one_of, positive
 from msgs_adapter.envelope import MAX_TRIALS
 
 
@@ -48,3 +48,23 @@ class ServerConfig:
 
     def selected_count(self, n_agents: int) -> int:
         return max(1, round(self.fraction * n_agents))
+
+
+# Each ServerConfig field is a server node parameter; this is its descriptor's text and range.
+SERVER_DOCS: dict[str, ParamDoc] = {
+    "algo": ParamDoc("admm | fednpg | fednpg-cg | fedppo"),
+    "delta": ParamDoc("trust-region radius (KL per step)"),
+    "eta": ParamDoc("step size; 1 is the full NPG/TRPO step", 0.0, 1.0),
+    "step": ParamDoc("linesearch (TRPO's, federated) | paper (Algorithm 1's step)"),
+    "ls_backtrack": ParamDoc("line search: each try shrinks the step by this", 0.0, 1.0),
+    "ls_steps": ParamDoc("line search: step lengths tried", 1, MAX_TRIALS),
+    "ls_kl_factor": ParamDoc("line search: accept KL <= this x delta"),
+    "fraction": ParamDoc("share of the agents selected per round", 0.0, 1.0),
+    "min_agents": ParamDoc("quorum: fewer answers by the deadline and the round is broadcast again"),
+    "obs_norm": ParamDoc("merge the agents' observation moments and broadcast them with theta"),
+    "screen": ParamDoc("leave out a first reply longer than this x the round's median (0: off, else >= 1)",
+                       0.0, 1e9),
+    "cg_iters": ParamDoc("fednpg-cg: CG iterations, each one O(d) round trip"),
+    "cg_tol": ParamDoc("fednpg-cg: CG residual tolerance"),
+    "seed": ParamDoc("seed of agent selection"),
+}

@@ -19,39 +19,57 @@ from msgs_adapter.dds_env import apply_large_message_profile
 apply_large_message_profile()  # before rclpy loads the RMW: large-message Fast DDS profile
 
 import rclpy  # noqa: E402
-from rclpy.exceptions import InvalidTopicNameException, ParameterUninitializedException  # noqa: E402
+from rclpy.exceptions import InvalidTopicNameException  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.validate_full_topic_name import validate_full_topic_name  # noqa: E402
 from std_msgs.msg import Float64MultiArray, String  # noqa: E402
 
 from msgs_adapter import qos  # noqa: E402
-from msgs_adapter.checks import ConfigError  # noqa: E402
+from msgs_adapter.checks import ConfigError, ParamDoc, positive  # noqa: E402
 from msgs_adapter.codec import from_cdr, to_msg  # noqa: E402
 from msgs_adapter.envelope import EnvelopeError  # noqa: E402
-from msgs_adapter.node_main import guarded, keys, run_node  # noqa: E402
+from msgs_adapter.node_main import SHARED_PARAMS, guarded, keys, run_node  # noqa: E402
+from msgs_adapter.params import declare, refuse_changes  # noqa: E402
 from msgs_adapter.signing import SERVER, principal  # noqa: E402
 from msgs_adapter.telemetry import OK, ROUND_NUMBERS, WARN, Telemetry  # noqa: E402
 
 from . import checkpoint  # noqa: E402
 from .live import live_view  # noqa: E402
-from .config import ServerConfig  # noqa: E402
+from .config import SERVER_DOCS, ServerConfig  # noqa: E402
 from .run_log import Progress, RunRecorder  # noqa: E402
 from .server import FedServer, RoundResult  # noqa: E402
 
 SERVER_FIELDS = [f.name for f in dataclasses.fields(ServerConfig)]  # each one a parameter
 WAIT_LOG_S = 10.0  # while the server waits, one line per this many seconds says for what
+NODE_PARAMS = {
+    "run_dir": ("runs/ros", ParamDoc("run directory: checkpoints/, metrics.csv")),
+    "checkpoint": ("", ParamDoc("server state to start from ('': the newest in run_dir/checkpoints)")),
+    "agents": (Parameter.Type.INTEGER_ARRAY, ParamDoc("the fleet's agent ids (unset: the checkpoint's)")),
+    "iterations": (10, ParamDoc("rounds to run; the server stops the agents after the last")),
+    "keep_checkpoints": (5, ParamDoc("newest server checkpoints kept in run_dir/checkpoints (0: all)")),
+    "round_timeout_s": (600.0, ParamDoc("deadline of a round's phase from its broadcast, in seconds; "
+                                        "changeable at run time, from the next broadcast")),
+    "start_timeout_s": (300.0, ParamDoc("the first round waits this long for every agent, then for a quorum; "
+                                        "changeable at run time")),
+    "extra_subscribers": (0, ParamDoc("listeners besides the agents (a recorder) the first round waits for")),
+    "live_port": (0, ParamDoc("port of a Foxglove live view served by this node (0: none)", 0, 65535)),
+    "live_host": ("127.0.0.1", ParamDoc("address the live view listens on")),
+    **SHARED_PARAMS,
+}
+# read at every use, so a new value applies at once
+LIVE = {name: functools.partial(positive, name) for name in ("round_timeout_s", "start_timeout_s")}
 
 
 class ServerNode(Node):
     def __init__(self) -> None:
         super().__init__("fednpg_server")
-        p = self._params()
+        p = declare(self, {**NODE_PARAMS, **{k: (getattr(ServerConfig(), k), SERVER_DOCS[k]) for k in SERVER_FIELDS}},
+                    LIVE)
+        refuse_changes(self, LIVE)
         self.cfg = ServerConfig(**{k: p[k] for k in SERVER_FIELDS})
-        for key in ("iterations", "round_timeout_s", "start_timeout_s"):
-            if p[key] <= 0:
-                raise ConfigError(f"{key} must be positive, got {p[key]}")
-        self.iterations, self.timeout, self.start_timeout = p["iterations"], p["round_timeout_s"], p["start_timeout_s"]
+        positive("iterations", p["iterations"], integer=True)
+        self.iterations = p["iterations"]
         self.run_dir = Path(p["run_dir"])
         self.extra_subscribers = int(p["extra_subscribers"])
         ck = Path(p["checkpoint"]) if p["checkpoint"] else checkpoint.latest(self.run_dir / "checkpoints")
@@ -85,23 +103,14 @@ class ServerNode(Node):
             self.get_logger().info(f"live view on {self.live.url} (Foxglove: open connection, Foxglove WebSocket)")
         self.create_timer(0.02, self._tick)
 
-    def _params(self) -> dict:
-        defaults = {
-            "run_dir": "runs/ros", "checkpoint": "", "agents": Parameter.Type.INTEGER_ARRAY,
-            **{k: getattr(ServerConfig(), k) for k in SERVER_FIELDS},
-            "iterations": 10, "keep_checkpoints": 5, "round_timeout_s": 600.0, "start_timeout_s": 300.0,
-            "global_topic": qos.GLOBAL_TOPIC, "extra_subscribers": 0, "keys_dir": "", "allow_unsigned": False,
-            "live_port": 0, "live_host": "127.0.0.1",
-        }
-        for name, value in defaults.items():
-            self.declare_parameter(name, value)
-        values = {}
-        for name in defaults:
-            try:
-                values[name] = self.get_parameter(name).value
-            except ParameterUninitializedException:  # 'agents' may come from the checkpoint instead
-                values[name] = None
-        return values
+    @property
+    def timeout(self) -> float:
+        """A phase's deadline, read at every broadcast (``ros2 param set`` may change it)."""
+        return self.get_parameter("round_timeout_s").value
+
+    @property
+    def start_timeout(self) -> float:
+        return self.get_parameter("start_timeout_s").value
 
     # ---- registration ----------------------------------------------------------------
     @guarded

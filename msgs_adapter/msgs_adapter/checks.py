@@ -2,11 +2,19 @@
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, NamedTuple
 
 
 class ConfigError(ValueError):
     """A bad setting; ``str(err)`` names the setting and what it must be."""
+
+
+class ParamDoc(NamedTuple):
+    """What a setting means, for its ROS parameter descriptor (``msgs_adapter.params``), and
+    the closed range it must lie in where it has one: tools show and enforce it."""
+    text: str
+    lo: float | None = None
+    hi: float | None = None
 
 
 def positive(name: str, value: Any, integer: bool = False) -> None:

@@ -15,8 +15,19 @@ from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
-from .checks import ConfigError
+from . import qos
+from .checks import ConfigError, ParamDoc
+from .params import Spec
 from .signing import Signer, Verifier
+
+# the parameters every fednpg node declares
+SHARED_PARAMS: dict[str, Spec] = {
+    "global_topic": (qos.GLOBAL_TOPIC, ParamDoc("the server's broadcast topic (theta, y, line-search probes)")),
+    "keys_dir": ("", ParamDoc("directory with this node's private key and the public keys it verifies "
+                              "(fednpg keys init)")),
+    "allow_unsigned": (False, ParamDoc("without keys_dir: run unauthenticated, messages neither signed nor "
+                                       "verified")),
+}
 
 
 def run_node(make_node: Callable[[], Node], prog: str, argv: list[str] | None = None,
