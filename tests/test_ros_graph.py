@@ -1,5 +1,6 @@
-"""The ROS graph of a running federation, as `ros2 node list` / `ros2 param` see it: every
-node's parameters are described and refuse the changes the node does not support."""
+"""The ROS graph of a running federation, as `ros2 node list` / `ros2 param` see it: node
+names are unique, every node's parameters are described and refuse the changes the node
+does not support."""
 from __future__ import annotations
 
 import pytest
@@ -17,15 +18,15 @@ from rclpy.parameter_client import AsyncParameterClient  # noqa: E402
 from fednpg.config import from_dict  # noqa: E402
 from fednpg.launch import Federation, LaunchOptions, node_params, prepare, ros_env, write_params  # noqa: E402
 
-AGENT = "/fednpg_agent"
+AGENT = "/fednpg_agent_1"
 
 
 @pytest.fixture(scope="module")
 def graph(tmp_path_factory):
-    """A server and its agent, alive (a long run) while the tests probe them; an rclpy node
-    of the test's own on their domain."""
+    """A server and two agents in one namespace, alive (a long run) while the tests probe
+    them; an rclpy node of the test's own on their domain."""
     domain, out = fresh_domain(), tmp_path_factory.mktemp("graph") / "run"
-    cfg = from_dict({"env": "Swimmer-v4", "agents": 1, "iterations": 100000, "steps": 200, "hidden": [8, 8],
+    cfg = from_dict({"env": "Swimmer-v4", "agents": 2, "iterations": 100000, "steps": 200, "hidden": [8, 8],
                      "keep_checkpoints": 2})
     prepare(cfg, out)
     server_p, agents_p = node_params(cfg, out, LaunchOptions())
@@ -47,6 +48,18 @@ def graph(tmp_path_factory):
         fed.clean_shm()
         node.destroy_node()
         rclpy.shutdown(context=ctx)
+
+
+def test_node_names_are_unique(graph):
+    node, executor = graph
+    ours = {"/fednpg_server", "/fednpg_agent_0", "/fednpg_agent_1"}
+
+    def names():
+        executor.spin_once(timeout_sec=0.1)
+        return [f"{ns.rstrip('/')}/{n}" for n, ns in node.get_node_names_and_namespaces()]
+    wait_for(lambda: ours <= set(names()), 60, f"nodes {sorted(ours)}", step=0)
+    listed = names()
+    assert sorted(listed) == sorted(set(listed)), listed
 
 
 def call(executor, future, timeout: float = 20.0):

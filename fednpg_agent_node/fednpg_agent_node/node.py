@@ -1,4 +1,7 @@
-"""ROS 2 node ``fednpg_agent``: one robot's agent, a thin adapter over FedAgent.
+"""ROS 2 node ``fednpg_agent_<id>``: one robot's agent, a thin adapter over FedAgent.
+
+Named after its agent id, so agents side by side in one namespace do not share a node name
+(and parameter services).
 
 It registers with the server (agent id, d, and the resolved name of its update topic,
 so it may live under a robot namespace), answers every broadcast on the global topic
@@ -25,7 +28,7 @@ from msgs_adapter.codec import from_msg, to_msg  # noqa: E402
 from msgs_adapter.envelope import EnvelopeError  # noqa: E402
 from msgs_adapter.checks import ParamDoc  # noqa: E402
 from msgs_adapter.node_main import SHARED_PARAMS, guarded, keys, run_node  # noqa: E402
-from msgs_adapter.params import declare, refuse_changes  # noqa: E402
+from msgs_adapter.params import declare, peek, refuse_changes  # noqa: E402
 from msgs_adapter.signing import SERVER, principal  # noqa: E402
 from msgs_adapter.telemetry import OK, WARN, Telemetry  # noqa: E402
 from msgs_adapter.throttle import RateLimitedLog  # noqa: E402
@@ -50,11 +53,17 @@ NODE_PARAMS = {
 
 class AgentNode(Node):
     def __init__(self) -> None:
-        super().__init__("fednpg_agent")
+        agent_id = peek("fednpg_agent", "agent_id", 0)
+        if agent_id < 0:
+            raise ConfigError(f"agent_id must be non-negative, got {agent_id}")
+        super().__init__(f"fednpg_agent_{agent_id}")
         p = declare(self, NODE_PARAMS)
-        agent_id, seed = p["agent_id"], p["seed"]
-        if agent_id < 0 or seed < 0:
-            raise ConfigError(f"agent_id and seed must be non-negative, got {agent_id}, {seed}")
+        seed = p["seed"]
+        if p["agent_id"] != agent_id:  # a params file section for the node's final name alone
+            raise ConfigError(f"agent_id names the node, so set it for /** (here {agent_id}), not only for "
+                              f"{self.get_fully_qualified_name()} ({p['agent_id']})")
+        if seed < 0:
+            raise ConfigError(f"seed must be non-negative, got {seed}")
         defaults = parameter_defaults(p["env_id"])
         cfg = AgentConfig(env_id=p["env_id"], **declare(self, {k: (v, AGENT_DOCS[k]) for k, v in defaults.items()}))
         refuse_changes(self)

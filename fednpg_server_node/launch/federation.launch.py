@@ -38,7 +38,8 @@ def _nodes(context):
         "run_dir": str(run_dir), "checkpoint": str(ck), "agents": list(range(n)), "algo": a["algo"],
         "iterations": int(a["iterations"]), "seed": seed, "round_timeout_s": float(a["round_timeout_s"]),
         "obs_norm": obs_norm, "keys_dir": str(keys)}])
-    agents = [Node(package="fednpg_agent_node", executable="fednpg_agent", namespace=f"robot_{i}", output="screen",
+    agents = [Node(package="fednpg_agent_node", executable="fednpg_agent", namespace=f"robot_{i}",
+                   name=f"fednpg_agent_{i}", output="screen",  # the name the node gives itself
                    parameters=[{"agent_id": i, "seed": seed, "env_id": a["env"], "algo": a["algo"],
                                 "keys_dir": str(keys)}])
               for i in range(n)]
