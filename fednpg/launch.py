@@ -2,8 +2,8 @@
 
 Server, N agents (and the recorder) each get a params file and a log under the run
 directory, a private ROS_DOMAIN_ID and localhost-only discovery. Everything is torn
-down on success, failure, Ctrl-C or SIGTERM: no orphan processes, no Fast DDS segments
-left in /dev/shm.
+down on success, failure, Ctrl-C or SIGTERM: no orphan processes, and none of their Fast
+DDS files left in /dev/shm (``shm``: only theirs, whoever else runs on the machine).
 """
 from __future__ import annotations
 
@@ -30,6 +30,7 @@ from msgs_adapter.signing import SERVER, init_keys, principal
 
 from .config import SERVER_KEYS, RunConfig
 from .runs import rounds_done, write_config
+from .shm import ShmLedger
 from .simulate import checkpoint_meta
 
 
@@ -82,6 +83,7 @@ class Federation:
     def __init__(self, out: Path, env: dict[str, str]):
         self.out, self.env = out, env
         self.procs: dict[str, subprocess.Popen] = {}
+        self.shm = ShmLedger()
         (out / "logs").mkdir(parents=True, exist_ok=True)
 
     def start(self, name: str, module: str, params: Path | None = None, args: list[str] | None = None) -> None:
@@ -94,6 +96,7 @@ class Federation:
                                             stdin=subprocess.DEVNULL, start_new_session=True,
                                             preexec_fn=functools.partial(_die_with_parent, os.getpid()))
         log.close()
+        self.shm.watch(self.procs[name])
 
     def alive(self) -> list[str]:
         return [n for n, p in self.procs.items() if p.poll() is None]
@@ -101,6 +104,7 @@ class Federation:
     def stop(self, names: list[str] | None = None, grace_s: float = 10.0) -> None:
         """SIGINT (rclpy shuts down cleanly), then SIGKILL whatever is left."""
         targets = [self.procs[n] for n in (names or list(self.procs)) if self.procs[n].poll() is None]
+        self.shm.note()  # the last look at what they own before they go
         for p in targets:
             _signal_group(p, signal.SIGINT)
         deadline = time.monotonic() + grace_s
@@ -112,20 +116,9 @@ class Federation:
                 p.wait()
 
     def clean_shm(self) -> list[str]:
-        """Remove Fast DDS shared-memory files that no live process uses any more.
-
-        Processes that die by SIGKILL leave them behind (a clean exit unlinks its own).
-        A file still mapped or open by a live process (another federation, say) is kept.
-        """
-        removed, busy = [], shm_in_use()
-        for name in sorted(_shm_files() - busy):
-            if name.startswith(("fastrtps_", "fast_datasharing", "sem.fastrtps_")):
-                try:
-                    os.unlink(f"/dev/shm/{name}")
-                    removed.append(name)
-                except OSError:
-                    pass
-        return removed
+        """After the nodes are gone: remove the Fast DDS files they owned and left (a SIGKILL
+        leaves them; a clean exit mostly removes its own), unless a live process uses them."""
+        return self.shm.clean()
 
 
 PR_SET_PDEATHSIG = 1
@@ -141,29 +134,6 @@ def _die_with_parent(launcher: int) -> None:
         return  # not Linux: the launcher's own teardown still stops them
     if os.getppid() != launcher:  # it died before the signal was armed
         os._exit(1)
-
-
-def _shm_files() -> set[str]:
-    try:
-        return set(os.listdir("/dev/shm"))
-    except OSError:
-        return set()
-
-
-def shm_in_use() -> set[str]:
-    """Names under /dev/shm that some live process has mapped or open."""
-    used: set[str] = set()
-    for pid in filter(str.isdigit, os.listdir("/proc")):
-        try:
-            with open(f"/proc/{pid}/maps") as f:
-                used.update(line.rsplit("/dev/shm/", 1)[1].strip() for line in f if "/dev/shm/" in line)
-            for fd in os.listdir(f"/proc/{pid}/fd"):
-                target = os.readlink(f"/proc/{pid}/fd/{fd}")
-                if target.startswith("/dev/shm/"):
-                    used.add(target[len("/dev/shm/"):])
-        except OSError:
-            continue
-    return {name.removesuffix(" (deleted)") for name in used}
 
 
 def _signal_group(p: subprocess.Popen, sig: int) -> None:
@@ -279,7 +249,7 @@ def run(cfg: RunConfig, out: str | Path, opts: LaunchOptions | None = None, prog
         fed.stop()
         left = fed.clean_shm()
         if left:
-            print(f"fednpg run: removed {len(left)} stale Fast DDS file(s) from /dev/shm", file=sys.stderr)
+            print(f"fednpg run: removed {len(left)} Fast DDS file(s) its nodes left in /dev/shm", file=sys.stderr)
         for sig, handler in previous.items():
             signal.signal(sig, handler)
     return code

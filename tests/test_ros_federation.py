@@ -2,9 +2,11 @@
 from __future__ import annotations
 
 import os
+import secrets
 import signal
 import subprocess
 import sys
+import threading
 
 import numpy as np
 import pytest
@@ -13,7 +15,8 @@ from rosutil import fresh_domain, metrics_rows, our_processes, wait_for  # noqa:
 
 from fednpg import cli
 from fednpg.config import from_dict
-from fednpg.launch import Federation, LaunchOptions, node_params, prepare, ros_env, run, shm_in_use, write_params
+from fednpg.launch import Federation, LaunchOptions, node_params, prepare, ros_env, run, write_params
+from fednpg.shm import SHM, ShmLedger, held_locks, locked_by, shm_in_use
 from fednpg.simulate import simulate
 from fednpg_server_node import checkpoint
 
@@ -121,6 +124,47 @@ def test_ctrl_c_tears_everything_down(tmp_path, sig):
     new = set(os.listdir("/dev/shm")) - shm_before - shm_in_use()  # others' live segments are not ours
     assert not {f for f in new if f.startswith(("fastrtps", "sem.fastrtps"))}, new
     assert checkpoint.latest(out / "checkpoints") is not None
+
+
+def test_teardown_removes_its_own_shm_files_and_nobody_elses(tmp_path, monkeypatch):
+    """A SIGKILLed agent leaves its Fast DDS segment behind; the launcher removes it at the
+    end, and no file of any other process: not a stale segment and port that nobody uses.
+    (Not asserted, as other processes on this machine may change them meanwhile: that those
+    two still exist, a launcher of the old kind sweeps every unused file; that the agent's
+    ports are gone, the next participant to start may take over a port number.)"""
+    foreign = [f"fastrtps_{secrets.token_hex(8)}", f"fastrtps_port{secrets.randbelow(9999) + 90000}"]
+    foreign += [f"{name}_el" for name in foreign]
+    for name in foreign:
+        open(SHM + name, "w").close()
+    cleaned: dict[str, set[str]] = {}
+    clean = ShmLedger.clean
+
+    def spy(ledger: ShmLedger) -> list[str]:
+        removed = clean(ledger)
+        cleaned.update(removed=set(removed), owned=set(ledger.locks))
+        return removed
+    monkeypatch.setattr(ShmLedger, "clean", spy)
+    out, killed = tmp_path / "run", {}
+
+    def kill_agent_1():
+        wait_for(lambda: len(metrics_rows(out)) >= 1, 120, "round 1")
+        agent = next(int(line.split()[0]) for line in our_processes(out) if "agent_1.yaml" in line)
+        killed["locks"] = held_locks(agent)
+        os.kill(agent, signal.SIGKILL)
+    killer = threading.Thread(target=kill_agent_1)
+    killer.start()
+    cfg = from_dict({**SWIMMER_3, "agents": 2, "iterations": 4, "steps": 300, "hidden": [16, 16]})
+    try:
+        assert run(cfg, out, LaunchOptions(round_timeout_s=3, domain_id=fresh_domain()), progress=False) == 0
+    finally:
+        killer.join()
+        for name in foreign:
+            if os.path.exists(SHM + name):
+                os.unlink(SHM + name)
+    assert killed["locks"] <= cleaned["owned"]
+    segment = {name for lock in killed["locks"] if "port" not in lock for name in locked_by(lock)}
+    assert segment and not segment & set(os.listdir(SHM)), segment
+    assert not cleaned["removed"] & set(foreign)
 
 
 def test_bad_parameter_is_one_line_error(tmp_path):
