@@ -98,8 +98,8 @@ def test_rogue_messages_are_rejected_counted_and_left_out(tmp_path):
     node.create_subscription(Float64MultiArray, qos.GLOBAL_TOPIC, on_global, qos.large_vectors())
     try:
         reg.publish(String(data=json.dumps({"agent": 0, "d": d, "update_topic": ROGUE_TOPIC})))  # hijack: unsigned
-        reg.publish(String(data=json.dumps(agent1.sign_registration({"agent": 0, "d": d, "update_topic": ROGUE_TOPIC}))))
-        reg.publish(String(data=json.dumps(agent1.sign_registration({"agent": 1, "d": d, "update_topic": ROGUE_TOPIC}))))
+        reg.publish(String(data=json.dumps(agent1.sign_fields({"agent": 0, "d": d, "update_topic": ROGUE_TOPIC}))))
+        reg.publish(String(data=json.dumps(agent1.sign_fields({"agent": 1, "d": d, "update_topic": ROGUE_TOPIC}))))
         reg.publish(String(data="{not json"))  # a malformed registration is rejected too
         reg.publish(String(data=json.dumps({"agent": 0, "d": d, "update_topic": "bad_topic!!"})))  # crashed the server
         fed.start("server", "fednpg_server_node.node", write_params(out / "params" / "server.yaml", server_p))
@@ -139,3 +139,64 @@ def test_rogue_messages_are_rejected_counted_and_left_out(tmp_path):
     agent_log = (out / "logs" / "agent_0.log").read_text()
     assert "ignored broadcast: unsigned" in agent_log and "ignored broadcast: forged" in agent_log
     assert "shutting down" in agent_log and agent_log.count("shutting down") == 1  # on the real done only
+
+
+def test_a_wrong_size_agent_is_told_and_exits_and_a_forged_refusal_stops_nobody(tmp_path):
+    """Agent 0's policy is not the server's size: the server refuses its registration (one
+    line) in a signed status, and the agent exits with the reason instead of waiting for
+    ever. A rogue's refusal of agent 1 (unsigned, or signed by agent 1's own key, which it
+    holds) is ignored: agent 1 stays."""
+    domain = fresh_domain()
+    cfg = from_dict({"env": "Swimmer-v4", "agents": 2, "iterations": 2, "steps": 300, "seed": 1})
+    out = tmp_path / "run"
+    prepare(cfg, out)
+    server_p, agents_p = node_params(cfg, out, LaunchOptions())
+    agents_p[0]["hidden"] = [8]
+    (out / "params").mkdir()
+    fed = Federation(out, ros_env(domain))
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=domain)
+    node = rclpy.create_node("rogue", context=ctx)
+    executor = rclpy.executors.SingleThreadedExecutor(context=ctx)
+    executor.add_node(node)
+    agent1 = Signer.load(out / "keys" / "nodes" / "agent_1", "agent_1")
+    fake = node.create_publisher(String, qos.STATUS_TOPIC, qos.registration())
+
+    def refuse_agent_1(msg):
+        info = json.loads(msg.data)
+        if info["agent"] == 1:
+            refused = {"round": 0, "registered": [], "rejected": {},
+                       "refused": {"agent": 1, "nonce": info["nonce"], "reason": "rogue"}}
+            fake.publish(String(data=json.dumps(refused)))
+            fake.publish(String(data=json.dumps(agent1.sign_fields(refused))))
+    node.create_subscription(String, qos.REGISTER_TOPIC, refuse_agent_1, qos.registration())
+    try:
+        fed.start("server", "fednpg_server_node.node", write_params(out / "params" / "server.yaml", server_p))
+        for p in agents_p:
+            fed.start(f"agent_{p['agent_id']}", "fednpg_agent_node.node",
+                      write_params(out / "params" / f"agent_{p['agent_id']}.yaml", p))
+
+        def settled():
+            executor.spin_once(timeout_sec=0.1)
+            log = (out / "logs" / "agent_1.log").read_text()
+            return fed.procs["agent_0"].poll() is not None and log.count("ignored refusal") >= 2
+        wait_for(settled, 60, "agent 0 to exit and agent 1 to ignore the rogue's refusals", step=0)
+        assert fed.procs["agent_1"].poll() is None and fed.procs["server"].poll() is None
+    finally:
+        fed.stop()
+        fed.clean_shm()
+        node.destroy_node()
+        rclpy.shutdown(context=ctx)
+    assert fed.procs["agent_0"].returncode == 2
+    agent_log = (out / "logs" / "agent_0.log").read_text()
+    d = checkpoint.load(checkpoint.path_for(out / "checkpoints", 0))[0].theta.size
+    errors = [line for line in agent_log.splitlines() if "error" in line]
+    assert errors[-1].startswith("fednpg_agent: error: the server refused agent 0's registration: wrong size: "
+                                 "agent 0's policy has d=") and f"the server's d={d}" in errors[-1], agent_log
+    assert "Traceback" not in agent_log
+    server_log = (out / "logs" / "server.log").read_text()
+    assert "rejected: registration refused, agent told: wrong size: agent 0's policy" in server_log
+    assert "agent 1 registered" in server_log
+    agent_log = (out / "logs" / "agent_1.log").read_text()
+    assert "ignored refusal: unsigned: refusal claims to be from server" in agent_log
+    assert "ignored refusal: forged: refusal claims to be from server, signed by no key" in agent_log

@@ -77,12 +77,12 @@ def test_what_does_not_verify_is_named(fleet, attack, reason):
 def test_registrations_are_signed_by_the_agent_they_name(fleet):
     _, signers, verifier = fleet
     info = {"agent": 0, "d": 5, "update_topic": "/fednpg/agent_0/update"}
-    assert verifier.check_registration(signers["agent_0"].sign_registration(info)) is None
-    hijack = signers["agent_1"].sign_registration(info)
+    assert verifier.check_registration(signers["agent_0"].sign_fields(info)) is None
+    hijack = signers["agent_1"].sign_fields(info)
     assert verifier.check_registration(hijack).startswith("forged: registration claims to be from agent_0, "
                                                           "signed by agent_1")
     assert verifier.check_registration(info).startswith("unsigned")
-    moved = {**signers["agent_0"].sign_registration(info), "update_topic": "/rogue"}
+    moved = {**signers["agent_0"].sign_fields(info), "update_topic": "/rogue"}
     assert verifier.check_registration(moved).startswith("forged")
 
 

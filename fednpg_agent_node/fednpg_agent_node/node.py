@@ -5,11 +5,13 @@ Named after its agent id, so agents side by side in one namespace do not share a
 
 It registers with the server (agent id, d, and the resolved name of its update topic,
 so it may live under a robot namespace), answers every broadcast on the global topic
-with the core's local step, and publishes timings and returns on its metrics topic.
+with the core's local step, and publishes timings and returns on its metrics topic. If the
+server refuses its registration (a signed status naming it), it exits with the reason.
 """
 from __future__ import annotations
 
 import json
+import secrets
 import sys
 import time
 from pathlib import Path
@@ -30,6 +32,7 @@ from msgs_adapter.checks import ParamDoc  # noqa: E402
 from msgs_adapter.node_main import SHARED_PARAMS, guarded, keys, run_node  # noqa: E402
 from msgs_adapter.params import declare, peek, refuse_changes  # noqa: E402
 from msgs_adapter.signing import SERVER, principal  # noqa: E402
+from msgs_adapter.status import refusal  # noqa: E402
 from msgs_adapter.telemetry import OK, WARN, Telemetry  # noqa: E402
 from msgs_adapter.throttle import RateLimitedLog  # noqa: E402
 
@@ -78,10 +81,13 @@ class AgentNode(Node):
         self.register = self.create_publisher(String, qos.REGISTER_TOPIC, qos.registration())
         self.create_subscription(Float64MultiArray, p["global_topic"],
                                  self._on_global, qos.large_vectors())
+        self.nonce = secrets.token_hex(8)  # a refusal must answer this registration, not an older one
+        self.create_subscription(String, qos.STATUS_TOPIC, self._on_status, qos.registration())
         info = {"agent": agent_id, "d": self.agent.d, "update_topic": self.pub.topic_name,
-                "metrics_topic": self.metrics.topic_name, "node": self.get_fully_qualified_name()}
-        self.register.publish(String(data=json.dumps(self.signer.sign_registration(info) if self.signer else info)))
-        self.done = False
+                "metrics_topic": self.metrics.topic_name, "node": self.get_fully_qualified_name(),
+                "nonce": self.nonce}
+        self.register.publish(String(data=json.dumps(self.signer.sign_fields(info) if self.signer else info)))
+        self.done, self.failure = False, None
         self.answered: tuple[int, str] | None = None  # (round, kind) of the last reply
         self.ignored, self.ignored_at = 0, -1e9       # broadcasts refused (forged, malformed, old), and when
         self.telemetry = Telemetry(self, self._health, hardware_id=f"agent_{agent_id}")
@@ -130,6 +136,14 @@ class AgentNode(Node):
                 else "waiting for the server's first broadcast")
         recent = time.monotonic() - self.ignored_at < WARN_S
         return (WARN if recent else OK), what + (f"; {self.ignored} broadcast(s) refused so far" if recent else ""), values
+
+    @guarded
+    def _on_status(self, msg: String) -> None:
+        reason, ignored = refusal(msg.data, self.agent.id, self.nonce, self.verifier)
+        if ignored:
+            self.throttled.say(ignored.split(":")[0], f"ignored refusal: {ignored}")
+        if reason:
+            self.failure, self.done = f"the server refused agent {self.agent.id}'s registration: {reason}", True
 
     def close(self) -> None:
         self.pub.wait_for_all_acked(rclpy.duration.Duration(seconds=10))

@@ -32,6 +32,7 @@ from msgs_adapter.envelope import EnvelopeError  # noqa: E402
 from msgs_adapter.node_main import SHARED_PARAMS, guarded, keys, run_node  # noqa: E402
 from msgs_adapter.params import declare, refuse_changes  # noqa: E402
 from msgs_adapter.signing import SERVER, principal  # noqa: E402
+from msgs_adapter.status import status  # noqa: E402
 from msgs_adapter.telemetry import OK, ROUND_NUMBERS, WARN, Telemetry  # noqa: E402
 
 from . import checkpoint  # noqa: E402
@@ -129,9 +130,10 @@ class ServerNode(Node):
             return
         if agent in self.registered:
             return
-        if agent not in self.server.agent_ids or d != self.server.d:
-            self.server.reject("unknown agent", f"unknown agent: registration of agent {agent} (d={d}); "
-                                                f"server has agents {self.server.agent_ids}, d={self.server.d}")
+        refused = self.server.refuses(agent, d)
+        if refused:  # signed and bound to its registration's nonce: the agent exits on it
+            self.server.reject(refused.split(":")[0], f"registration refused, agent told: {refused}")
+            self._publish_status({"agent": agent, "nonce": info.get("nonce"), "reason": refused})
             return
         self.registered[agent] = topic
         self.agent_nodes[agent] = str(info.get("node", ""))
@@ -251,10 +253,10 @@ class ServerNode(Node):
         if self.live:
             self.live.show(row, res, self.server.selected, self.server.agent_ids)
 
-    def _publish_status(self) -> None:
+    def _publish_status(self, refused: dict | None = None) -> None:
         st = self.server.state
-        self.status.publish(String(data=json.dumps({
-            "round": st.round, "registered": sorted(self.registered), "rejected": dict(st.rejected)})))
+        self.status.publish(String(data=status(st.round, sorted(self.registered), dict(st.rejected), self.signer,
+                                               refused)))
 
     def _finish(self) -> None:
         """Tell the agents to stop (a final global with done=1), then leave spin()."""

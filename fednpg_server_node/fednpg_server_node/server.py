@@ -192,6 +192,15 @@ class FedServer:
         self._reject_log.say(category, f"rejected: {reason}")
         return reason
 
+    def refuses(self, agent: int, d: int) -> str | None:
+        """Why a registration cannot join this federation (its agent is told), or None."""
+        if agent not in self.agent_ids:
+            return f"unknown agent: agent {agent} is not in {self.agent_ids}"
+        if d != self.d:
+            return (f"wrong size: agent {agent}'s policy has d={d}, the server's d={self.d} "
+                    f"(another env_id or hidden?)")
+        return None
+
     def _check(self, msg: Envelope) -> str | None:
         who = f"agent {msg.agent} round {msg.round} kind={msg.kind}"
         if msg.agent not in self.agent_ids:

@@ -1,8 +1,9 @@
 """The life cycle every fednpg node shares: init, spin until done, one-line errors, clean exit.
 
-A node class sets ``self.done = True`` when its work is over; ``close()``, if it has
-one, runs after a normal finish (e.g. to wait until its last samples are acknowledged).
-Exit codes: 0 done, 2 bad configuration (one line on stderr), 130 Ctrl-C / shutdown.
+A node class sets ``self.done = True`` when its work is over, and ``self.failure`` to a
+one-line reason if it must stop on an error; ``close()``, if it has one, runs after a normal
+finish (e.g. to wait until its last samples are acknowledged). Exit codes: 0 done, 2 bad
+configuration or failure (one line on stderr), 130 Ctrl-C / shutdown.
 """
 from __future__ import annotations
 
@@ -38,6 +39,8 @@ def run_node(make_node: Callable[[], Node], prog: str, argv: list[str] | None = 
         node = make_node()
         while rclpy.ok() and not node.done:
             rclpy.spin_once(node, timeout_sec=poll_s)
+        if getattr(node, "failure", None):
+            raise ConfigError(node.failure)
         if hasattr(node, "close"):
             node.close()
     except (ConfigError, InvalidParameterTypeException, *errors) as err:

@@ -6,7 +6,8 @@ any topic, and the CRC in a label is no authentication. Every message therefore 
 (kind, algo, round, agent, d and every other key, so an old message replayed into another
 round fails) and the SHA-256 of the payload. The key that must verify it is the claimed
 sender's: the server's for broadcasts, agent i's for ``agent=i``, whatever topic it came on.
-Registrations (JSON) carry the same signature over their other fields.
+JSON messages (an agent's registration, the server's status) carry the same signature over
+their other fields.
 
 Key files (``fednpg keys init``): ``server.key`` / ``agent_<i>.key`` (PKCS#8 PEM, mode 0600,
 one per machine) and the matching ``.pub`` files, which every participant may hold.
@@ -53,7 +54,7 @@ def _unb64(text: str) -> bytes:
     return base64.urlsafe_b64decode(text + "=" * (-len(text) % 4))
 
 
-def _registration_bytes(info: dict) -> bytes:
+def _fields_bytes(info: dict) -> bytes:
     return json.dumps({k: v for k, v in info.items() if k != SIG}, sort_keys=True).encode()
 
 
@@ -76,8 +77,9 @@ class Signer:
         sig = _b64(self.key.sign(signed_bytes(env)))
         return dataclasses.replace(env, extra={**{k: v for k, v in env.extra.items() if k != SIG}, SIG: sig})
 
-    def sign_registration(self, info: dict) -> dict:
-        return {**info, SIG: _b64(self.key.sign(_registration_bytes(info)))}
+    def sign_fields(self, info: dict) -> dict:
+        """A JSON message with ``sig=`` over its other fields."""
+        return {**info, SIG: _b64(self.key.sign(_fields_bytes(info)))}
 
 
 class Verifier:
@@ -134,11 +136,15 @@ class Verifier:
         claimed = principal(env.agent) if env.kind in AGENT_KINDS else SERVER
         return self._reason(claimed, env.extra.get(SIG), signed_bytes(env), what)
 
-    def check_registration(self, info: dict) -> str | None:
+    def check_fields(self, info: dict, claimed: str, what: str) -> str | None:
+        """A JSON message that must be signed by ``claimed``."""
         sig = info.get(SIG)
         if sig is not None and not isinstance(sig, str):
-            return "malformed: registration's sig is not a string"
-        return self._reason(principal(int(info["agent"])), sig, _registration_bytes(info), "registration")
+            return f"malformed: {what}'s sig is not a string"
+        return self._reason(claimed, sig, _fields_bytes(info), what)
+
+    def check_registration(self, info: dict) -> str | None:
+        return self.check_fields(info, principal(int(info["agent"])), "registration")
 
 
 def init_keys(keys_dir: str | Path, agents: list[int]) -> list[Path]:
