@@ -98,6 +98,15 @@ class Federation:
         log.close()
         self.shm.watch(self.procs[name])
 
+    def start_nodes(self, server: dict, agents: list[dict], namespaces: bool = False) -> None:
+        """The server and each agent of ``node_params``, their params files in out/params/;
+        with ``namespaces`` agent i lives under /robot_i."""
+        server_file, agent_files = write_param_files(self.out, server, agents)
+        self.start("server", "fednpg_server_node.node", server_file)
+        for p, path in zip(agents, agent_files, strict=True):
+            ns = ["--ros-args", "-r", f"__ns:=/robot_{p['agent_id']}"] if namespaces else []
+            self.start(path.stem, "fednpg_agent_node.node", path, ns)
+
     def alive(self) -> list[str]:
         return [n for n, p in self.procs.items() if p.poll() is None]
 
@@ -177,13 +186,12 @@ def prepare(cfg: RunConfig, out: Path) -> None:
                              cfg.server, list(range(cfg.agents)), checkpoint_meta(cfg))
 
 
-def write_node_params(cfg: RunConfig, out: Path, opts: LaunchOptions) -> tuple[Path, list[Path]]:
-    """params/server.yaml and params/agent_<i>.yaml: (the server's, the agents' in id order)."""
-    server_p, agents_p = node_params(cfg, out, opts)
+def write_param_files(out: Path, server: dict, agents: list[dict]) -> tuple[Path, list[Path]]:
+    """params/server.yaml and params/agent_<i>.yaml: (the server's, the agents' in their order)."""
     params = out / "params"
     params.mkdir(exist_ok=True)
-    return (write_params(params / "server.yaml", server_p),
-            [write_params(params / f"agent_{p['agent_id']}.yaml", p) for p in agents_p])
+    return (write_params(params / "server.yaml", server),
+            [write_params(params / f"agent_{p['agent_id']}.yaml", p) for p in agents])
 
 
 def init_fleet(cfg: RunConfig, out: Path, opts: LaunchOptions) -> list[str]:
@@ -192,7 +200,7 @@ def init_fleet(cfg: RunConfig, out: Path, opts: LaunchOptions) -> list[str]:
     if (out / "config.yaml").exists():
         raise ConfigError(f"{out} is a run directory already; pick a new one (or fednpg run --resume it)")
     prepare(cfg, out)
-    params = write_node_params(cfg, out, opts)[0].parent
+    params = write_param_files(out, *node_params(cfg, out, opts))[0].parent
     lines = [f"wrote {out}: config.yaml, keys/, checkpoints/round_000000.npz, params/ (server.yaml, "
              f"agent_0.yaml ... agent_{cfg.agents - 1}.yaml)",
              "server machine:", f"  fednpg_server --ros-args --params-file {params / 'server.yaml'}"]
@@ -222,7 +230,7 @@ def run(cfg: RunConfig, out: str | Path, opts: LaunchOptions | None = None, prog
     if not resume:
         prepare(cfg, out)
     env = {**ros_env(opts.domain_id), **opts.extra_env}
-    server_params, agent_params = write_node_params(cfg, out, opts)
+    server_p, agents_p = node_params(cfg, out, opts)
     fed = Federation(out, env)
     start = rounds_done(out) if resume else 0
     bar = Progress(cfg.iterations, start=start) if progress else None
@@ -231,13 +239,10 @@ def run(cfg: RunConfig, out: str | Path, opts: LaunchOptions | None = None, prog
     try:
         if opts.record:
             fed.start("recorder", "msgs_adapter.recorder", args=["--out", str(recording(out, resume))])
-        fed.start("server", "fednpg_server_node.node", server_params)
+        fed.start_nodes(server_p, agents_p, opts.namespaces)
         if opts.live_port:
             print(f"fednpg run: live view on ws://{opts.live_host}:{opts.live_port} (served by the server node; "
                   f"layout in docs/foxglove_layout.json)", file=sys.stderr)
-        for i, path in enumerate(agent_params):
-            ns = ["--ros-args", "-r", f"__ns:=/robot_{i}"] if opts.namespaces else []
-            fed.start(f"agent_{i}", "fednpg_agent_node.node", path, ns)
         code = _monitor(fed, out / "metrics.csv", bar, start)
     except KeyboardInterrupt:
         print("fednpg run: interrupted, stopping every node", file=sys.stderr)

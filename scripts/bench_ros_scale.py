@@ -20,7 +20,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 from rosutil import fresh_domain, metrics_rows  # noqa: E402
 
 from fednpg.config import from_dict  # noqa: E402
-from fednpg.launch import Federation, LaunchOptions, node_params, prepare, ros_env, write_params  # noqa: E402
+from fednpg.launch import Federation, LaunchOptions, node_params, prepare, ros_env  # noqa: E402
 
 
 def rss_mb(pid: int) -> float:
@@ -46,15 +46,11 @@ def main() -> None:
         out = Path(tmp) / "run"
         prepare(cfg, out)
         server_p, agents_p = node_params(cfg, out, LaunchOptions(round_timeout_s=600, start_timeout_s=900))
-        (out / "params").mkdir()
         fed = Federation(out, ros_env(fresh_domain()))
         peak: dict[str, float] = {}
         t0 = time.monotonic()
         try:
-            fed.start("server", "fednpg_server_node.node", write_params(out / "params" / "server.yaml", server_p))
-            for q in agents_p:
-                name = f"agent_{q['agent_id']}"
-                fed.start(name, "fednpg_agent_node.node", write_params(out / "params" / f"{name}.yaml", q))
+            fed.start_nodes(server_p, agents_p)
             shown = 0
             while fed.procs["server"].poll() is None and time.monotonic() - t0 < 1800:
                 for name, proc in fed.procs.items():

@@ -24,6 +24,22 @@ def fresh_domain() -> int:
             return d
 
 
+class Probe:
+    """An rclpy node of the test's own on ``domain`` (in a context of its own), and an
+    executor to spin it; ``close()`` when done."""
+
+    def __init__(self, domain: int, name: str = "probe"):
+        self.ctx = rclpy.Context()
+        rclpy.init(context=self.ctx, domain_id=domain)
+        self.node = rclpy.create_node(name, context=self.ctx)
+        self.executor = rclpy.executors.SingleThreadedExecutor(context=self.ctx)
+        self.executor.add_node(self.node)
+
+    def close(self) -> None:
+        self.node.destroy_node()
+        rclpy.shutdown(context=self.ctx)
+
+
 def wait_for(pred, timeout: float, what: str, step: float = 0.1):
     """Poll ``pred`` until truthy (returned) or fail after ``timeout`` seconds."""
     end = time.monotonic() + timeout

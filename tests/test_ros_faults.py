@@ -7,17 +7,16 @@ import json
 
 import numpy as np
 
-from rosutil import fresh_domain, metrics_rows, wait_for  # noqa: I001  (skips without rclpy)
+from rosutil import Probe, fresh_domain, metrics_rows, wait_for  # noqa: I001  (skips without rclpy)
 
 from msgs_adapter.dds_env import apply_large_message_profile
 
 apply_large_message_profile()
 
-import rclpy  # noqa: E402
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String  # noqa: E402
 
 from fednpg.config import from_dict  # noqa: E402
-from fednpg.launch import Federation, LaunchOptions, node_params, prepare, ros_env, write_params  # noqa: E402
+from fednpg.launch import Federation, LaunchOptions, node_params, prepare, ros_env  # noqa: E402
 from fednpg_server_node import checkpoint  # noqa: E402
 from msgs_adapter import qos  # noqa: E402
 from msgs_adapter.codec import from_msg, to_msg  # noqa: E402
@@ -58,13 +57,9 @@ def test_rogue_messages_are_rejected_counted_and_left_out(tmp_path):
     out = tmp_path / "run"
     prepare(cfg, out)
     server_p, agents_p = node_params(cfg, out, LaunchOptions(round_timeout_s=8))
-    (out / "params").mkdir()
     fed = Federation(out, ros_env(domain))
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=domain)
-    node = rclpy.create_node("rogue", context=ctx)
-    executor = rclpy.executors.SingleThreadedExecutor(context=ctx)
-    executor.add_node(node)
+    probe = Probe(domain, "rogue")
+    node, executor = probe.node, probe.executor
     seen: dict[str, object] = {}
     d = int(checkpoint.load(checkpoint.path_for(out / "checkpoints", 0))[0].theta.size)
     agent1 = Signer.load(out / "keys" / "nodes" / "agent_1", "agent_1")  # the compromised robot's own key
@@ -102,8 +97,7 @@ def test_rogue_messages_are_rejected_counted_and_left_out(tmp_path):
         reg.publish(String(data=json.dumps(agent1.sign_fields({"agent": 1, "d": d, "update_topic": ROGUE_TOPIC}))))
         reg.publish(String(data="{not json"))  # a malformed registration is rejected too
         reg.publish(String(data=json.dumps({"agent": 0, "d": d, "update_topic": "bad_topic!!"})))  # crashed the server
-        fed.start("server", "fednpg_server_node.node", write_params(out / "params" / "server.yaml", server_p))
-        fed.start("agent_0", "fednpg_agent_node.node", write_params(out / "params" / "agent_0.yaml", agents_p[0]))
+        fed.start_nodes(server_p, agents_p[:1])
 
         def finished():
             executor.spin_once(timeout_sec=0.1)
@@ -112,8 +106,7 @@ def test_rogue_messages_are_rejected_counted_and_left_out(tmp_path):
     finally:
         fed.stop()
         fed.clean_shm()
-        node.destroy_node()
-        rclpy.shutdown(context=ctx)
+        probe.close()
     assert fed.procs["server"].returncode == 0
     state = checkpoint.load(checkpoint.path_for(out / "checkpoints", 1))[0]
     assert np.array_equal(state.y, np.mean([seen["y0"], seen["mine"]], axis=0))
@@ -152,15 +145,10 @@ def test_a_wrong_size_agent_is_told_and_exits_and_a_forged_refusal_stops_nobody(
     prepare(cfg, out)
     server_p, agents_p = node_params(cfg, out, LaunchOptions())
     agents_p[0]["hidden"] = [8]
-    (out / "params").mkdir()
     fed = Federation(out, ros_env(domain))
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=domain)
-    node = rclpy.create_node("rogue", context=ctx)
-    executor = rclpy.executors.SingleThreadedExecutor(context=ctx)
-    executor.add_node(node)
+    probe = Probe(domain, "rogue")
     agent1 = Signer.load(out / "keys" / "nodes" / "agent_1", "agent_1")
-    fake = node.create_publisher(String, qos.STATUS_TOPIC, qos.registration())
+    fake = probe.node.create_publisher(String, qos.STATUS_TOPIC, qos.registration())
 
     def refuse_agent_1(msg):
         info = json.loads(msg.data)
@@ -169,15 +157,12 @@ def test_a_wrong_size_agent_is_told_and_exits_and_a_forged_refusal_stops_nobody(
                        "refused": {"agent": 1, "nonce": info["nonce"], "reason": "rogue"}}
             fake.publish(String(data=json.dumps(refused)))
             fake.publish(String(data=json.dumps(agent1.sign_fields(refused))))
-    node.create_subscription(String, qos.REGISTER_TOPIC, refuse_agent_1, qos.registration())
+    probe.node.create_subscription(String, qos.REGISTER_TOPIC, refuse_agent_1, qos.registration())
     try:
-        fed.start("server", "fednpg_server_node.node", write_params(out / "params" / "server.yaml", server_p))
-        for p in agents_p:
-            fed.start(f"agent_{p['agent_id']}", "fednpg_agent_node.node",
-                      write_params(out / "params" / f"agent_{p['agent_id']}.yaml", p))
+        fed.start_nodes(server_p, agents_p)
 
         def settled():
-            executor.spin_once(timeout_sec=0.1)
+            probe.executor.spin_once(timeout_sec=0.1)
             log = (out / "logs" / "agent_1.log").read_text()
             return fed.procs["agent_0"].poll() is not None and log.count("ignored refusal") >= 2
         wait_for(settled, 60, "agent 0 to exit and agent 1 to ignore the rogue's refusals", step=0)
@@ -185,8 +170,7 @@ def test_a_wrong_size_agent_is_told_and_exits_and_a_forged_refusal_stops_nobody(
     finally:
         fed.stop()
         fed.clean_shm()
-        node.destroy_node()
-        rclpy.shutdown(context=ctx)
+        probe.close()
     assert fed.procs["agent_0"].returncode == 2
     agent_log = (out / "logs" / "agent_0.log").read_text()
     d = checkpoint.load(checkpoint.path_for(out / "checkpoints", 0))[0].theta.size

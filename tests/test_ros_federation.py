@@ -15,7 +15,7 @@ from rosutil import fresh_domain, metrics_rows, our_processes, wait_for  # noqa:
 
 from fednpg import cli
 from fednpg.config import from_dict
-from fednpg.launch import Federation, LaunchOptions, node_params, prepare, ros_env, run, write_params
+from fednpg.launch import Federation, LaunchOptions, node_params, prepare, ros_env, run
 from fednpg.shm import SHM, ShmLedger, held_locks, locked_by, shm_in_use
 from fednpg.simulate import simulate
 from fednpg_server_node import checkpoint
@@ -64,12 +64,8 @@ def test_killed_agent_costs_a_deadline_per_round_and_never_a_stall(tmp_path):
     opts = LaunchOptions(round_timeout_s=4.0)
     server_p, agents_p = node_params(cfg, out, opts)
     fed = Federation(out, ros_env(fresh_domain()))
-    (out / "params").mkdir()
     try:
-        fed.start("server", "fednpg_server_node.node", write_params(out / "params" / "server.yaml", server_p))
-        for p in agents_p:
-            fed.start(f"agent_{p['agent_id']}", "fednpg_agent_node.node",
-                      write_params(out / "params" / f"agent_{p['agent_id']}.yaml", p))
+        fed.start_nodes(server_p, agents_p)
         wait_for(lambda: len(metrics_rows(out)) >= 1, 120, "round 1")
         os.killpg(fed.procs["agent_1"].pid, signal.SIGKILL)
         assert fed.procs["server"].wait(timeout=120) == 0

@@ -5,18 +5,17 @@ from __future__ import annotations
 
 import pytest
 
-from rosutil import fresh_domain, wait_for  # noqa: I001  (skips without rclpy)
+from rosutil import Probe, fresh_domain, wait_for  # noqa: I001  (skips without rclpy)
 
 from msgs_adapter.dds_env import apply_large_message_profile
 
 apply_large_message_profile()
 
-import rclpy  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.parameter_client import AsyncParameterClient  # noqa: E402
 
 from fednpg.config import from_dict  # noqa: E402
-from fednpg.launch import Federation, LaunchOptions, node_params, prepare, ros_env, write_params  # noqa: E402
+from fednpg.launch import Federation, LaunchOptions, node_params, prepare, ros_env  # noqa: E402
 
 AGENT = "/fednpg_agent_1"
 
@@ -30,24 +29,15 @@ def graph(tmp_path_factory):
                      "keep_checkpoints": 2})
     prepare(cfg, out)
     server_p, agents_p = node_params(cfg, out, LaunchOptions())
-    (out / "params").mkdir()
     fed = Federation(out, ros_env(domain))
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=domain)
-    node = rclpy.create_node("probe", context=ctx)
-    executor = rclpy.executors.SingleThreadedExecutor(context=ctx)
-    executor.add_node(node)
+    probe = Probe(domain)
     try:
-        fed.start("server", "fednpg_server_node.node", write_params(out / "params" / "server.yaml", server_p))
-        for p in agents_p:
-            fed.start(f"agent_{p['agent_id']}", "fednpg_agent_node.node",
-                      write_params(out / "params" / f"agent_{p['agent_id']}.yaml", p))
-        yield node, executor
+        fed.start_nodes(server_p, agents_p)
+        yield probe.node, probe.executor
     finally:
         fed.stop()
         fed.clean_shm()
-        node.destroy_node()
-        rclpy.shutdown(context=ctx)
+        probe.close()
 
 
 def test_node_names_are_unique(graph):
