@@ -15,6 +15,7 @@
        here because that package depends on this one (a cycle colcon refuses) -->
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>
+  <!-- the live view's foxglove-sdk (Python) has no rosdep key: pip install foxglove-sdk -->
 
   <export>
     <build_type>ament_python</build_type>

@@ -10,6 +10,7 @@
   <exec_depend>rclpy</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <!-- the system package (rosdep has no pip key for it); Ubuntu 24.04's is 41.x, which has
@@ -17,6 +18,7 @@
   <exec_depend>python3-cryptography</exec_depend>
   <!-- rosdep has no key for the mcap package itself: mcap-ros2-support (pip) depends on it -->
   <exec_depend>mcap-ros2-support</exec_depend>
+  <exec_depend>python3-rosbags-pip</exec_depend>
 
   <export>
     <build_type>ament_python</build_type>

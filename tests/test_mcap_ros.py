@@ -181,10 +181,10 @@ def test_telemetry_is_typed_and_recorded(recorded):
     by_node: dict[str, list] = {}
     for st in statuses:
         by_node.setdefault(st.name, []).append(st)
-    assert {"/fednpg_server", "/robot_0/fednpg_agent", "/robot_1/fednpg_agent", "/robot_2/fednpg_agent"} <= set(by_node)
+    assert {"/fednpg_server", *(f"/robot_{i}/fednpg_agent_{i}" for i in range(3))} <= set(by_node)
     last = by_node["/fednpg_server"][-1]
     assert last.message.startswith("round 5/5: return") and dict((v.key, v.value) for v in last.values)["round"] == "5"
-    agent = by_node["/robot_1/fednpg_agent"][-1]
+    agent = by_node["/robot_1/fednpg_agent_1"][-1]
     assert agent.hardware_id == "agent_1" and "of round 5" in agent.message and agent.level == 0  # OK
 
 

@@ -53,6 +53,7 @@ ROSDEP_KEYS = {"rclpy": "rclpy", "std_msgs": "std_msgs", "rcl_interfaces": "rcl_
                "zstandard": "mcap-ros2-support",  # mcap's own dependency
                "torch": "python3-pytorch-pip",
                "gymnasium": "python3-gymnasium-pip", "mujoco": "python3-mujoco-pip", "threadpoolctl": None,
+               "rosbags": "python3-rosbags-pip", "diagnostic_msgs": "diagnostic_msgs", "foxglove": None,
                **{pkg: pkg for pkg in PACKAGES}}
 
 

@@ -78,8 +78,8 @@ def test_every_parameter_is_described(graph, name):
     writable = {d.name for d in ours if not d.read_only}
     if name == AGENT:
         assert not writable
-        assert (by_name["gamma"].floating_point_range[0].from_value, by_name["gamma"].floating_point_range[0].to_value) \
-            == (0.0, 1.0)
+        gamma = by_name["gamma"].floating_point_range[0]
+        assert (gamma.from_value, gamma.to_value) == (0.0, 1.0)
     else:
         assert writable == {"round_timeout_s", "start_timeout_s"}
         assert by_name["ls_steps"].integer_range[0].to_value == 64
