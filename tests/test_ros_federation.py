@@ -108,7 +108,7 @@ def test_ctrl_c_tears_everything_down(tmp_path, sig):
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
     try:
         wait_for(lambda: len(metrics_rows(out)) >= 1, 120, "round 1")
-        shm_before = set(os.listdir("/dev/shm"))
+        owned = [locked_by(lock) for line in our_processes(out) for lock in held_locks(int(line.split()[0]))]
         proc.send_signal(sig)
         output = proc.communicate(timeout=60)[0]
     finally:
@@ -117,8 +117,9 @@ def test_ctrl_c_tears_everything_down(tmp_path, sig):
     assert proc.returncode == 130, output
     assert "interrupted" in output
     assert not our_processes(out)
-    new = set(os.listdir("/dev/shm")) - shm_before - shm_in_use()  # others' live segments are not ours
-    assert not {f for f in new if f.startswith(("fastrtps", "sem.fastrtps"))}, new
+    busy = shm_in_use()  # a port number another process has taken over meanwhile is that one's
+    left = [files for files in owned if not busy.intersection(files) and any(os.path.exists(SHM + f) for f in files)]
+    assert owned and not left, left
     assert checkpoint.latest(out / "checkpoints") is not None
 
 
