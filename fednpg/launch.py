@@ -2,8 +2,8 @@
 
 Server, N agents (and the recorder) each get a params file and a log under the run
 directory, a private ROS_DOMAIN_ID and localhost-only discovery. Everything is torn
-down on success, failure, Ctrl-C or SIGTERM: no orphan processes, no Fast DDS segments
-left in /dev/shm.
+down on success, failure, Ctrl-C or SIGTERM: no orphan processes, and none of their Fast
+DDS files left in /dev/shm (``shm``: only theirs, whoever else runs on the machine).
 """
 from __future__ import annotations
 
@@ -30,6 +30,7 @@ from msgs_adapter.signing import SERVER, init_keys, principal
 
 from .config import SERVER_KEYS, RunConfig
 from .runs import rounds_done, write_config
+from .shm import ShmLedger
 from .simulate import checkpoint_meta
 
 
@@ -82,6 +83,7 @@ class Federation:
     def __init__(self, out: Path, env: dict[str, str]):
         self.out, self.env = out, env
         self.procs: dict[str, subprocess.Popen] = {}
+        self.shm = ShmLedger()
         (out / "logs").mkdir(parents=True, exist_ok=True)
 
     def start(self, name: str, module: str, params: Path | None = None, args: list[str] | None = None) -> None:
@@ -94,6 +96,16 @@ class Federation:
                                             stdin=subprocess.DEVNULL, start_new_session=True,
                                             preexec_fn=functools.partial(_die_with_parent, os.getpid()))
         log.close()
+        self.shm.watch(self.procs[name])
+
+    def start_nodes(self, server: dict, agents: list[dict], namespaces: bool = False) -> None:
+        """The server and each agent of ``node_params``, their params files in out/params/;
+        with ``namespaces`` agent i lives under /robot_i."""
+        server_file, agent_files = write_param_files(self.out, server, agents)
+        self.start("server", "fednpg_server_node.node", server_file)
+        for p, path in zip(agents, agent_files, strict=True):
+            ns = ["--ros-args", "-r", f"__ns:=/robot_{p['agent_id']}"] if namespaces else []
+            self.start(path.stem, "fednpg_agent_node.node", path, ns)
 
     def alive(self) -> list[str]:
         return [n for n, p in self.procs.items() if p.poll() is None]
@@ -101,6 +113,7 @@ class Federation:
     def stop(self, names: list[str] | None = None, grace_s: float = 10.0) -> None:
         """SIGINT (rclpy shuts down cleanly), then SIGKILL whatever is left."""
         targets = [self.procs[n] for n in (names or list(self.procs)) if self.procs[n].poll() is None]
+        self.shm.note()  # the last look at what they own before they go
         for p in targets:
             _signal_group(p, signal.SIGINT)
         deadline = time.monotonic() + grace_s
@@ -112,20 +125,9 @@ class Federation:
                 p.wait()
 
     def clean_shm(self) -> list[str]:
-        """Remove Fast DDS shared-memory files that no live process uses any more.
-
-        Processes that die by SIGKILL leave them behind (a clean exit unlinks its own).
-        A file still mapped or open by a live process (another federation, say) is kept.
-        """
-        removed, busy = [], shm_in_use()
-        for name in sorted(_shm_files() - busy):
-            if name.startswith(("fastrtps_", "fast_datasharing", "sem.fastrtps_")):
-                try:
-                    os.unlink(f"/dev/shm/{name}")
-                    removed.append(name)
-                except OSError:
-                    pass
-        return removed
+        """After the nodes are gone: remove the Fast DDS files they owned and left (a SIGKILL
+        leaves them; a clean exit mostly removes its own), unless a live process uses them."""
+        return self.shm.clean()
 
 
 PR_SET_PDEATHSIG = 1
@@ -141,29 +143,6 @@ def _die_with_parent(launcher: int) -> None:
         return  # not Linux: the launcher's own teardown still stops them
     if os.getppid() != launcher:  # it died before the signal was armed
         os._exit(1)
-
-
-def _shm_files() -> set[str]:
-    try:
-        return set(os.listdir("/dev/shm"))
-    except OSError:
-        return set()
-
-
-def shm_in_use() -> set[str]:
-    """Names under /dev/shm that some live process has mapped or open."""
-    used: set[str] = set()
-    for pid in filter(str.isdigit, os.listdir("/proc")):
-        try:
-            with open(f"/proc/{pid}/maps") as f:
-                used.update(line.rsplit("/dev/shm/", 1)[1].strip() for line in f if "/dev/shm/" in line)
-            for fd in os.listdir(f"/proc/{pid}/fd"):
-                target = os.readlink(f"/proc/{pid}/fd/{fd}")
-                if target.startswith("/dev/shm/"):
-                    used.add(target[len("/dev/shm/"):])
-        except OSError:
-            continue
-    return {name.removesuffix(" (deleted)") for name in used}
 
 
 def _signal_group(p: subprocess.Popen, sig: int) -> None:
@@ -207,13 +186,12 @@ def prepare(cfg: RunConfig, out: Path) -> None:
                              cfg.server, list(range(cfg.agents)), checkpoint_meta(cfg))
 
 
-def write_node_params(cfg: RunConfig, out: Path, opts: LaunchOptions) -> tuple[Path, list[Path]]:
-    """params/server.yaml and params/agent_<i>.yaml: (the server's, the agents' in id order)."""
-    server_p, agents_p = node_params(cfg, out, opts)
+def write_param_files(out: Path, server: dict, agents: list[dict]) -> tuple[Path, list[Path]]:
+    """params/server.yaml and params/agent_<i>.yaml: (the server's, the agents' in their order)."""
     params = out / "params"
     params.mkdir(exist_ok=True)
-    return (write_params(params / "server.yaml", server_p),
-            [write_params(params / f"agent_{p['agent_id']}.yaml", p) for p in agents_p])
+    return (write_params(params / "server.yaml", server),
+            [write_params(params / f"agent_{p['agent_id']}.yaml", p) for p in agents])
 
 
 def init_fleet(cfg: RunConfig, out: Path, opts: LaunchOptions) -> list[str]:
@@ -222,7 +200,7 @@ def init_fleet(cfg: RunConfig, out: Path, opts: LaunchOptions) -> list[str]:
     if (out / "config.yaml").exists():
         raise ConfigError(f"{out} is a run directory already; pick a new one (or fednpg run --resume it)")
     prepare(cfg, out)
-    params = write_node_params(cfg, out, opts)[0].parent
+    params = write_param_files(out, *node_params(cfg, out, opts))[0].parent
     lines = [f"wrote {out}: config.yaml, keys/, checkpoints/round_000000.npz, params/ (server.yaml, "
              f"agent_0.yaml ... agent_{cfg.agents - 1}.yaml)",
              "server machine:", f"  fednpg_server --ros-args --params-file {params / 'server.yaml'}"]
@@ -252,7 +230,7 @@ def run(cfg: RunConfig, out: str | Path, opts: LaunchOptions | None = None, prog
     if not resume:
         prepare(cfg, out)
     env = {**ros_env(opts.domain_id), **opts.extra_env}
-    server_params, agent_params = write_node_params(cfg, out, opts)
+    server_p, agents_p = node_params(cfg, out, opts)
     fed = Federation(out, env)
     start = rounds_done(out) if resume else 0
     bar = Progress(cfg.iterations, start=start) if progress else None
@@ -261,13 +239,10 @@ def run(cfg: RunConfig, out: str | Path, opts: LaunchOptions | None = None, prog
     try:
         if opts.record:
             fed.start("recorder", "msgs_adapter.recorder", args=["--out", str(recording(out, resume))])
-        fed.start("server", "fednpg_server_node.node", server_params)
+        fed.start_nodes(server_p, agents_p, opts.namespaces)
         if opts.live_port:
             print(f"fednpg run: live view on ws://{opts.live_host}:{opts.live_port} (served by the server node; "
                   f"layout in docs/foxglove_layout.json)", file=sys.stderr)
-        for i, path in enumerate(agent_params):
-            ns = ["--ros-args", "-r", f"__ns:=/robot_{i}"] if opts.namespaces else []
-            fed.start(f"agent_{i}", "fednpg_agent_node.node", path, ns)
         code = _monitor(fed, out / "metrics.csv", bar, start)
     except KeyboardInterrupt:
         print("fednpg run: interrupted, stopping every node", file=sys.stderr)
@@ -279,7 +254,7 @@ def run(cfg: RunConfig, out: str | Path, opts: LaunchOptions | None = None, prog
         fed.stop()
         left = fed.clean_shm()
         if left:
-            print(f"fednpg run: removed {len(left)} stale Fast DDS file(s) from /dev/shm", file=sys.stderr)
+            print(f"fednpg run: removed {len(left)} Fast DDS file(s) its nodes left in /dev/shm", file=sys.stderr)
         for sig, handler in previous.items():
             signal.signal(sig, handler)
     return code
