@@ -86,3 +86,13 @@ def test_python_312_is_allowed_for_a_system_jazzy():
     project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
     assert project["requires-python"] == ">=3.11"
     assert any(dep.startswith("ros-jazzy-rclpy") for dep in project["optional-dependencies"]["ros"])
+
+
+def test_every_setting_has_a_parameter_description():
+    """A setting without one stops its node at start (the descriptors are built from these)."""
+    import dataclasses
+
+    from fednpg_agent_node.config import AGENT_DOCS, AgentConfig
+    from fednpg_server_node.config import SERVER_DOCS, ServerConfig
+    for cls, docs in ((AgentConfig, AGENT_DOCS), (ServerConfig, SERVER_DOCS)):
+        assert [f.name for f in dataclasses.fields(cls) if f.name not in docs] == [], cls.__name__

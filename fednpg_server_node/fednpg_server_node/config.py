@@ -68,5 +68,6 @@ SERVER_DOCS: dict[str, ParamDoc] = {
                        0.0, 1e9),
     "cg_iters": ParamDoc("fednpg-cg: CG iterations, each one O(d) round trip"),
     "cg_tol": ParamDoc("fednpg-cg: CG residual tolerance"),
+    "rho": ParamDoc("admm: the agents' penalty, for the server's mirror of their lambda_i (same value as theirs)"),
     "seed": ParamDoc("seed of agent selection"),
 }
