@@ -372,21 +372,25 @@ def test_resuming_into_an_older_metrics_file_keeps_its_rows_under_todays_columns
 
 
 @pytest.mark.parametrize("screen", [0.0, 3.0])
-def test_the_norm_screen_leaves_out_a_scaled_y_i(screen):
-    """One authenticated agent sends y_i scaled by 1e3: with the screen it is counted and left
-    out of y (the three others' mean), without it it dominates y."""
+@pytest.mark.parametrize("row", [0, 1], ids=["y_i", "g_i"])
+def test_the_norm_screen_leaves_out_a_scaled_y_i_or_g_i(screen, row):
+    """One authenticated agent sends y_i (or g_i, which sets Algorithm 1's step length) scaled
+    by 1e3: with the screen it is counted and left out of y (the three others' mean), without
+    it it is averaged in."""
     srv, log = server(agents=(0, 1, 2, 3), screen=screen)
     srv.open_round()
     rng = np.random.default_rng(5)
-    ys = [rng.standard_normal(D) for _ in range(4)]
-    ys[2] = ys[2] * 1e3
+    rows = [[rng.standard_normal(D), rng.standard_normal(D)] for _ in range(4)]
+    rows[2][row] = rows[2][row] * 1e3
+    ys = [r[0] for r in rows]
     for a in range(4):
-        assert srv.offer(update(a, 1, ys[a], np.ones(D))) is None
+        assert srv.offer(update(a, 1, *rows[a])) is None
     res = srv.close_phase()
     if screen:
         assert res.participants == [0, 1, 3] and srv.state.rejected["screened"] == 1
         assert np.allclose(res.y, np.mean([ys[0], ys[1], ys[3]], axis=0)) and 2 not in srv.state.y_agents
-        assert any(line.startswith("rejected: screened: agent 2 round 1") for line in log)
+        assert any(line.startswith(f"rejected: screened: agent 2 round 1: ||update row{'s 1+' if row else ' 0'}||")
+                   for line in log)
     else:
         assert res.participants == [0, 1, 2, 3] and np.allclose(res.y, np.mean(ys, axis=0))
 

@@ -19,8 +19,8 @@ class ServerConfig:
     fraction: float = 1.0     # share of agents selected per round
     min_agents: int = 1       # quorum: fewer answers by the deadline -> re-broadcast
     obs_norm: bool = True     # federated observation normalisation: merge the agents' moments, broadcast them
-    screen: float = 0.0       # Byzantine norm screen: drop a first reply whose vector (y_i, delta_i, g_i) is
-    #                           longer than this x the round's median (0: off; needs 3+ replies)
+    screen: float = 0.0       # Byzantine norm screen: drop a first reply whose row 0 (y_i, delta_i, g_i) or
+    #                           other rows (g_i, H_i) are longer than this x the round's median (0: off; 3+ replies)
     cg_iters: int = 10        # fednpg-cg: CG iterations, each one O(d) round trip
     cg_tol: float = 1e-10
     rho: float = 0.1          # admm: the agents' penalty, for the server's mirror of their lambda_i

@@ -307,17 +307,20 @@ class FedServer:
 
     def _screened(self, first: dict[int, Envelope]) -> dict[int, Envelope]:
         """The norm screen (``screen``): an authenticated robot can still be compromised or
-        broken, so a first reply whose vector (its row 0: y_i, delta_i or g_i) is longer than
-        ``screen`` x the round's median is counted, logged and left out, as if it were late."""
+        broken, so a first reply with a part longer than ``screen`` x the round's median of that
+        part is counted, logged and left out, as if it were late. The parts: row 0 (y_i,
+        delta_i or g_i) and the other rows together (ADMM's g_i, which sets the step length
+        under Algorithm 1's rule; FedNPG's H_i)."""
         if not self.cfg.screen or len(first) < 3:
             return first
-        norms = {a: float(np.linalg.norm(m.rows[0])) for a, m in first.items()}
-        limit = self.cfg.screen * float(np.median(list(norms.values())))
-        for a in sorted(first):
-            if norms[a] > limit:
-                self.reject("screened", f"screened: agent {a} round {first[a].round}: ||{first[a].kind} row 0|| "
-                                        f"{norms[a]:.3g} > {self.cfg.screen:g} x the round's median ({limit:.3g})")
-                del first[a]
+        parts = {a: (float(np.linalg.norm(m.rows[0])), float(np.linalg.norm(m.rows[1:]))) for a, m in first.items()}
+        for part, name in enumerate(("row 0", "rows 1+")):
+            limit = self.cfg.screen * float(np.median([p[part] for p in parts.values()]))
+            for a in sorted(first):
+                if parts[a][part] > limit:
+                    self.reject("screened", f"screened: agent {a} round {first[a].round}: ||{first[a].kind} {name}|| "
+                                            f"{parts[a][part]:.3g} > {self.cfg.screen:g} x the round's median ({limit:.3g})")
+                    del first[a]
         return first
 
     def _finish(self, step: Step) -> RoundResult:
