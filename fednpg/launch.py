@@ -11,7 +11,6 @@ import ctypes
 import functools
 import os
 import random
-import shutil
 import signal
 import subprocess
 import sys
@@ -26,7 +25,7 @@ from fednpg_server_node import checkpoint
 from fednpg_server_node.run_log import Progress, complete_rows
 from msgs_adapter.checks import ConfigError
 from msgs_adapter.dds_env import apply_large_message_profile
-from msgs_adapter.signing import SERVER, init_keys, principal
+from msgs_adapter.signing import SERVER, node_keys_dir, principal, provision_keys
 
 from .config import SERVER_KEYS, RunConfig
 from .runs import rounds_done, write_config
@@ -158,22 +157,7 @@ def keys_dir(out: Path) -> Path:
 
 
 def node_keys(out: Path, name: str) -> Path:
-    return keys_dir(out) / "nodes" / name
-
-
-def provision_keys(out: Path, agents: list[int]) -> None:
-    """A key pair per node, each private key alone in its node's directory (mode 0700) with
-    the public keys that node verifies: the server's for an agent, every agent's for the
-    server. So a compromised agent process on this machine holds no other node's key."""
-    keys = keys_dir(out)
-    init_keys(keys, agents)
-    names = [SERVER, *(principal(a) for a in agents)]
-    for name in names:
-        own = node_keys(out, name)
-        own.mkdir(parents=True, mode=0o700)
-        (keys / f"{name}.key").rename(own / f"{name}.key")
-        for peer in ([principal(a) for a in agents] if name == SERVER else [SERVER]):
-            shutil.copyfile(keys / f"{peer}.pub", own / f"{peer}.pub")
+    return node_keys_dir(keys_dir(out), name)
 
 
 def prepare(cfg: RunConfig, out: Path) -> None:
@@ -181,7 +165,7 @@ def prepare(cfg: RunConfig, out: Path) -> None:
     checkpoint (theta^0 is the policy's seeded init)."""
     write_config(out, cfg)
     if not keys_dir(out).exists():
-        provision_keys(out, list(range(cfg.agents)))
+        provision_keys(keys_dir(out), list(range(cfg.agents)))
     write_initial_checkpoint(checkpoint.path_for(out / "checkpoints", 0), cfg.env, cfg.agent.hidden, cfg.seed,
                              cfg.server, list(range(cfg.agents)), checkpoint_meta(cfg))
 

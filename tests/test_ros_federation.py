@@ -92,17 +92,13 @@ def test_an_agent_back_after_missed_rounds_catches_up_its_dual_steps(tmp_path):
     prepare(cfg, out)
     server_p, agents_p = node_params(cfg, out, LaunchOptions(round_timeout_s=3.0))
     fed = Federation(out, ros_env(fresh_domain()))
-    (out / "params").mkdir()
-    params = [write_params(out / "params" / f"agent_{p['agent_id']}.yaml", p) for p in agents_p]
     try:
-        fed.start("server", "fednpg_server_node.node", write_params(out / "params" / "server.yaml", server_p))
-        for i, path in enumerate(params):
-            fed.start(f"agent_{i}", "fednpg_agent_node.node", path)
+        fed.start_nodes(server_p, agents_p)
         wait_for(lambda: len(metrics_rows(out)) >= 2, 120, "round 2")
         os.killpg(fed.procs["agent_1"].pid, signal.SIGKILL)
         gone = len(metrics_rows(out))
         wait_for(lambda: len(metrics_rows(out)) >= gone + 2, 120, "two rounds without agent 1")
-        fed.start("agent_1", "fednpg_agent_node.node", params[1])
+        fed.start("agent_1", "fednpg_agent_node.node", out / "params" / "agent_1.yaml")
         assert fed.procs["server"].wait(timeout=180) == 0
     finally:
         fed.stop()

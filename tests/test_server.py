@@ -398,3 +398,14 @@ def test_the_norm_screen_leaves_out_a_scaled_y_i_or_g_i(screen, row):
 def test_the_screen_setting_is_checked():
     with pytest.raises(ConfigError, match="screen must be in"):
         ServerConfig(screen=0.5)
+
+
+def test_a_registration_that_cannot_join_is_refused_with_its_reason():
+    """ADMM's mirror of lambda_i takes the agents' rho: an agent with another one is refused."""
+    srv, _ = server(rho=0.1)
+    assert srv.refuses(1, D) is None and srv.refuses(1, D, "admm", 0.1) is None
+    assert srv.refuses(7, D).startswith("unknown agent")
+    assert srv.refuses(1, D + 1).startswith("wrong size")
+    assert srv.refuses(1, D, "fedppo", 0.1).startswith("wrong algo")
+    assert srv.refuses(1, D, "admm", 0.01) == "wrong rho: agent 1 has rho=0.01, the server rho=0.1 (set both the same)"
+    assert server("fedppo", rho=0.1)[0].refuses(1, D, "fedppo", 0.01) is None  # no lambda_i to mirror

@@ -107,8 +107,9 @@ def test_no_agent_key_can_vouch_for_a_broadcast(fleet):
 
 
 def test_a_local_run_gives_each_node_only_its_own_private_key(tmp_path):
-    from fednpg.launch import keys_dir, node_keys, provision_keys
-    provision_keys(tmp_path, [0, 1])
+    from fednpg.launch import keys_dir, node_keys
+    from msgs_adapter.signing import provision_keys
+    provision_keys(keys_dir(tmp_path), [0, 1])
     assert sorted(p.name for p in keys_dir(tmp_path).glob("*")) == ["agent_0.pub", "agent_1.pub", "nodes",
                                                                     "server.pub"]
     assert sorted(p.name for p in node_keys(tmp_path, "agent_1").iterdir()) == ["agent_1.key", "server.pub"]

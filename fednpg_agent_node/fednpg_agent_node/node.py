@@ -85,7 +85,7 @@ class AgentNode(Node):
         self.create_subscription(String, qos.STATUS_TOPIC, self._on_status, qos.registration())
         info = {"agent": agent_id, "d": self.agent.d, "update_topic": self.pub.topic_name,
                 "metrics_topic": self.metrics.topic_name, "node": self.get_fully_qualified_name(),
-                "nonce": self.nonce}
+                "nonce": self.nonce, "algo": self.agent.cfg.algo, "rho": self.agent.cfg.rho}
         self.register.publish(String(data=json.dumps(self.signer.sign_fields(info) if self.signer else info)))
         self.done, self.failure = False, None
         self.answered: tuple[int, str] | None = None  # (round, kind) of the last reply

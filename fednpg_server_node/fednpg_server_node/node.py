@@ -119,6 +119,8 @@ class ServerNode(Node):
         try:
             info = json.loads(msg.data)
             agent, topic, d = int(info["agent"]), str(info["update_topic"]), int(info["d"])
+            algo = str(info["algo"]) if "algo" in info else None
+            rho = float(info["rho"]) if "rho" in info else None
             validate_full_topic_name(topic)
         except (ValueError, KeyError, TypeError, AttributeError, OverflowError, InvalidTopicNameException) as err:
             reason = str(err).splitlines()[0] if str(err) else type(err).__name__
@@ -130,7 +132,7 @@ class ServerNode(Node):
             return
         if agent in self.registered:
             return
-        refused = self.server.refuses(agent, d)
+        refused = self.server.refuses(agent, d, algo, rho)
         if refused:  # signed and bound to its registration's nonce: the agent exits on it
             self.server.reject(refused.split(":")[0], f"registration refused, agent told: {refused}")
             self._publish_status({"agent": agent, "nonce": info.get("nonce"), "reason": refused})

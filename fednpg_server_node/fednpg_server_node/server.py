@@ -219,13 +219,18 @@ class FedServer:
         self._reject_log.say(category, f"rejected: {reason}")
         return reason
 
-    def refuses(self, agent: int, d: int) -> str | None:
-        """Why a registration cannot join this federation (its agent is told), or None."""
+    def refuses(self, agent: int, d: int, algo: str | None = None, rho: float | None = None) -> str | None:
+        """Why a registration cannot join this federation (its agent is told), or None. ``algo``
+        and ``rho`` when the agent gives them: ADMM's mirror of lambda_i needs the agents' rho."""
         if agent not in self.agent_ids:
             return f"unknown agent: agent {agent} is not in {self.agent_ids}"
         if d != self.d:
             return (f"wrong size: agent {agent}'s policy has d={d}, the server's d={self.d} "
                     f"(another env_id or hidden?)")
+        if algo is not None and algo != self.cfg.algo:
+            return f"wrong algo: agent {agent} runs {algo}, the server {self.cfg.algo}"
+        if rho is not None and self.cfg.algo == "admm" and rho != self.cfg.rho:
+            return f"wrong rho: agent {agent} has rho={rho:g}, the server rho={self.cfg.rho:g} (set both the same)"
         return None
 
     def _check(self, msg: Envelope) -> str | None:

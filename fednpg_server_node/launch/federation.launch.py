@@ -16,7 +16,7 @@ from fednpg_agent_node.config import task_defaults
 from fednpg_agent_node.initial import write_initial_checkpoint
 from fednpg_server_node import checkpoint
 from fednpg_server_node.config import ServerConfig
-from msgs_adapter.signing import init_keys
+from msgs_adapter.signing import SERVER, node_keys_dir, principal, provision_keys
 
 ARGS = {"env": "Swimmer-v4", "agents": "4", "algo": "admm", "iterations": "10", "seed": "0",
         "run_dir": "runs/launch", "round_timeout_s": "300.0", "obs_norm": "true"}
@@ -25,23 +25,24 @@ ARGS = {"env": "Swimmer-v4", "agents": "4", "algo": "admm", "iterations": "10", 
 def _nodes(context):
     a = {k: LaunchConfiguration(k).perform(context) for k in ARGS}
     n, seed, run_dir = int(a["agents"]), int(a["seed"]), Path(a["run_dir"]).resolve()
-    hidden = tuple(task_defaults(a["env"])["hidden"])
+    task = task_defaults(a["env"])
+    hidden = tuple(task["hidden"])
     ck = checkpoint.path_for(run_dir / "checkpoints", 0)
     obs_norm = a["obs_norm"].lower() in ("true", "1")
-    keys = run_dir / "keys"
+    keys = run_dir / "keys"  # the fleet's public keys; each node's private one alone in nodes/<name>/
     if not keys.exists():
-        init_keys(keys, list(range(n)))
+        provision_keys(keys, list(range(n)))
     write_initial_checkpoint(ck, a["env"], hidden, seed, ServerConfig(algo=a["algo"], seed=seed, obs_norm=obs_norm),
                              list(range(n)),
                              {"algo": a["algo"], "env": a["env"], "seed": seed})
     server = Node(package="fednpg_server_node", executable="fednpg_server", output="screen", parameters=[{
         "run_dir": str(run_dir), "checkpoint": str(ck), "agents": list(range(n)), "algo": a["algo"],
         "iterations": int(a["iterations"]), "seed": seed, "round_timeout_s": float(a["round_timeout_s"]),
-        "obs_norm": obs_norm, "keys_dir": str(keys)}])
+        "obs_norm": obs_norm, "rho": float(task["rho"]), "keys_dir": str(node_keys_dir(keys, SERVER))}])
     agents = [Node(package="fednpg_agent_node", executable="fednpg_agent", namespace=f"robot_{i}",
                    name=f"fednpg_agent_{i}", output="screen",  # the name the node gives itself
                    parameters=[{"agent_id": i, "seed": seed, "env_id": a["env"], "algo": a["algo"],
-                                "keys_dir": str(keys)}])
+                                "keys_dir": str(node_keys_dir(keys, principal(i)))}])
               for i in range(n)]
     return [server, *agents]
 

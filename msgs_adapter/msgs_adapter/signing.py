@@ -19,6 +19,7 @@ import dataclasses
 import hashlib
 import json
 import os
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -167,3 +168,22 @@ def init_keys(keys_dir: str | Path, agents: list[int]) -> list[Path]:
                                                       serialization.PublicFormat.SubjectPublicKeyInfo))
         written += [priv, pub]
     return written
+
+
+def node_keys_dir(keys_dir: str | Path, name: str) -> Path:
+    """Where ``provision_keys`` puts node ``name``'s private key and the public keys it checks."""
+    return Path(keys_dir) / "nodes" / name
+
+
+def provision_keys(keys_dir: str | Path, agents: list[int]) -> None:
+    """A key pair per node, each private key alone in its node's directory (mode 0700) with
+    the public keys that node verifies: the server's for an agent, every agent's for the
+    server. So a compromised agent process on this machine holds no other node's key."""
+    keys = Path(keys_dir)
+    init_keys(keys, agents)
+    for name in [SERVER, *(principal(a) for a in agents)]:
+        own = node_keys_dir(keys, name)
+        own.mkdir(parents=True, mode=0o700)
+        (keys / f"{name}.key").rename(own / f"{name}.key")
+        for peer in ([principal(a) for a in agents] if name == SERVER else [SERVER]):
+            shutil.copyfile(keys / f"{peer}.pub", own / f"{peer}.pub")
