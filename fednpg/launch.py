@@ -11,6 +11,7 @@ import ctypes
 import functools
 import os
 import random
+import secrets
 import signal
 import subprocess
 import sys
@@ -28,7 +29,7 @@ from msgs_adapter.dds_env import apply_large_message_profile
 from msgs_adapter.signing import SERVER, node_keys_dir, principal, provision_keys
 
 from .config import SERVER_KEYS, RunConfig
-from .runs import rounds_done, write_config
+from .runs import rounds_done, run_id, write_config
 from .shm import ShmLedger
 from .simulate import checkpoint_meta
 
@@ -66,11 +67,12 @@ def node_params(cfg: RunConfig, out: Path, opts: LaunchOptions) -> tuple[dict, l
                   agents=list(range(cfg.agents)), keep_checkpoints=cfg.keep_checkpoints,
                   round_timeout_s=float(opts.round_timeout_s), start_timeout_s=float(opts.start_timeout_s),
                   extra_subscribers=int(opts.record), keys_dir=str(node_keys(out, SERVER)),
-                  live_port=int(opts.live_port), live_host=opts.live_host)
+                  live_port=int(opts.live_port), live_host=opts.live_host, run_id=run_id(out))
     # no 'checkpoint': the server takes the newest in run_dir/checkpoints, so a restart (by hand
     # from params/server.yaml, or fednpg run --resume) continues instead of starting at round 0
     agent = {k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(cfg.agent).items()}
     agents = [{**agent, "agent_id": i, "seed": cfg.seed, "keys_dir": str(node_keys(out, principal(i))),
+               "run_id": run_id(out),
                "state_dir": str(out.resolve() / "agents"), "extra_subscribers": int(opts.record)}
               for i in range(cfg.agents)]
     return server, agents
@@ -163,7 +165,7 @@ def node_keys(out: Path, name: str) -> Path:
 def prepare(cfg: RunConfig, out: Path) -> None:
     """config.yaml, the fleet's keys (every node signs what it sends) and the round-0 server
     checkpoint (theta^0 is the policy's seeded init)."""
-    write_config(out, cfg)
+    write_config(out, cfg, {"run_id": secrets.token_hex(8)})  # in every signed label: no replay across runs
     if not keys_dir(out).exists():
         provision_keys(keys_dir(out), list(range(cfg.agents)))
     write_initial_checkpoint(checkpoint.path_for(out / "checkpoints", 0), cfg.env, cfg.agent.hidden, cfg.seed,

@@ -35,6 +35,13 @@ def rewrite_settings(out: Path, cfg: RunConfig) -> None:
     tmp.replace(path)
 
 
+def run_id(run: str | Path) -> str:
+    """The run id in a run's config.yaml ("" for a simulator run, or one from before run ids)."""
+    path = Path(run) / "config.yaml"
+    doc = load_yaml(path) if path.is_file() else {}
+    return str(doc.get("run_id", ""))
+
+
 def read_config(run: str | Path) -> RunConfig:
     path = Path(run) / "config.yaml"
     if not path.is_file():
@@ -76,8 +83,9 @@ def rounds_done(run: str | Path) -> int:
 
 
 def load_verifier(log: str | Path, keys: str | None) -> Verifier | None:
-    """The fleet's public keys: ``keys``, or the run directory's ``keys/``."""
+    """The fleet's public keys: ``keys``, or the run directory's ``keys/``; with the run's id, so
+    a message of another run signed with the same keys is named as such."""
     path = Path(keys) if keys else log_home(log) / "keys"
     if not keys and not path.is_dir():
         return None
-    return Verifier.load(path)
+    return Verifier.load(path, run=run_id(log_home(log)))

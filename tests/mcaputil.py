@@ -65,14 +65,16 @@ def fake_reply(algo: str, b: Envelope, agent: int, rng: np.random.Generator, h: 
 
 
 def synthetic_run(out: Path, algo: str = "admm", rounds: int = 3, agents: int = 3, d: int = 8,
-                  seed: int = 0, drop: frozenset = frozenset(), signed: bool = False, **settings) -> Path:
+                  seed: int = 0, drop: frozenset = frozenset(), signed: bool = False, run_id: str = "",
+                  **settings) -> Path:
     """A run directory with config.yaml and a traffic/ bag made by a real FedServer and
     fake agents, in the order a recorder would see it. Agents in ``drop`` (round, agent)
     do not answer that round: the server goes on without them. ``signed``: the run has
-    ``keys/`` and every message is signed by its sender, as on a fleet."""
+    ``keys/`` and every message is signed by its sender, as on a fleet; with ``run_id`` the
+    config.yaml and every signature carry it."""
     cfg = from_dict({"algo": algo, "agents": agents, "iterations": rounds, "seed": seed, "cg_iters": 4, **settings})
     out.mkdir(parents=True, exist_ok=True)
-    write_config(out, cfg)
+    write_config(out, cfg, {"run_id": run_id} if run_id else None)
     rng = np.random.default_rng(seed)
     hs = []
     for _ in range(agents):
@@ -86,7 +88,7 @@ def synthetic_run(out: Path, algo: str = "admm", rounds: int = 3, agents: int = 
     signers = {}
     if signed:
         init_keys(out / "keys", list(range(agents)))
-        signers = {a: Signer.load(out / "keys", principal(a)) for a in [None, *range(agents)]}
+        signers = {a: Signer.load(out / "keys", principal(a), run_id) for a in [None, *range(agents)]}
 
     def put(topic: str, env: Envelope) -> None:
         env = signers[env.agent].sign(env) if signers else env

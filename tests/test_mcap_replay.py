@@ -300,6 +300,31 @@ def test_a_signed_log_replays_and_a_forgery_is_named_with_its_real_signer(tmp_pa
     assert forged_audit.signatures["forged"] == 1 and "signed by agent_2" in forged_audit.forgeries[0]
 
 
+def test_a_message_replayed_from_another_run_with_the_same_keys_is_named(tmp_path):
+    """The fleet kept its keys: agent 0's update of an earlier run, validly signed, slipped into
+    round 2. Replay names it injected, as of the other run, and the broadcasts still fit."""
+    from msgs_adapter.signing import Signer
+    log = synthetic_run(tmp_path / "r", "admm", rounds=3, d=D, signed=True, run_id="aaaa")
+    assert run_replay(log).passed
+    earlier = Signer.load(tmp_path / "r" / "keys", "agent_0", "bbbb")
+
+    def edit(msgs):
+        i = next(i for i in updates(msgs, rnd=2, agent=0) if label_of(msgs[i][-1])["kind"] == "update")
+        env = from_cdr(msgs[i][-1])
+        old = earlier.sign(make("update", "admm", 2, [env.rows[0] * 1e6, env.rows[1]], agent=0, eps=1, ret="1.0",
+                                steps=10))
+        msgs.insert(i, (msgs[i][0], msgs[i][1], msgs[i][2] - 1, msgs[i][3] - 1, cdr(old)))
+        return msgs
+
+    bad = tamper(tmp_path, log, edit)
+    (bad.parent / "keys").symlink_to(tmp_path / "r" / "keys")
+    report = run_replay(bad)
+    assert not report.passed and report.first_divergence() is None, summary(report)
+    (injected,) = [p for p in report.problems if p.what == "injected"]
+    assert injected.round == 2 and "other run: kind=update round=2 from agent_0 is validly signed but of run bbbb" \
+        in injected.detail
+
+
 def test_an_unsigned_log_of_a_keyed_fleet_fails(tmp_path):
     log = synthetic_run(tmp_path / "r", "admm", rounds=2, d=D)
     from msgs_adapter.signing import init_keys

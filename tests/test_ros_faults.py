@@ -17,6 +17,7 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String  # noqa:
 
 from fednpg.config import from_dict  # noqa: E402
 from fednpg.launch import Federation, LaunchOptions, node_params, prepare, ros_env  # noqa: E402
+from fednpg.runs import run_id  # noqa: E402
 from fednpg_server_node import checkpoint  # noqa: E402
 from msgs_adapter import qos  # noqa: E402
 from msgs_adapter.codec import from_msg, to_msg  # noqa: E402
@@ -62,14 +63,14 @@ def test_rogue_messages_are_rejected_counted_and_left_out(tmp_path):
     node, executor = probe.node, probe.executor
     seen: dict[str, object] = {}
     d = int(checkpoint.load(checkpoint.path_for(out / "checkpoints", 0))[0].theta.size)
-    agent1 = Signer.load(out / "keys" / "nodes" / "agent_1", "agent_1")  # the compromised robot's own key
+    agent1 = Signer.load(out / "keys" / "nodes" / "agent_1", "agent_1", run_id(out))  # the compromised robot's key
+    # this fleet's own keys, as an earlier training run with them signed its messages
+    earlier = {name: Signer.load(out / "keys" / "nodes" / name, name, "0123456789abcdef") for name in ("server", "agent_1")}
     pub = node.create_publisher(Float64MultiArray, ROGUE_TOPIC, qos.large_vectors())
     glob = node.create_publisher(Float64MultiArray, qos.GLOBAL_TOPIC, qos.large_vectors())
     reg = node.create_publisher(String, qos.REGISTER_TOPIC, qos.registration())
     statuses: list[dict] = []
     node.create_subscription(String, qos.STATUS_TOPIC, lambda m: statuses.append(json.loads(m.data)), qos.registration())
-    node.create_subscription(Float64MultiArray, qos.update_topic(0, "/"),
-                             lambda m: seen.setdefault("y0", from_msg(m).rows[0].copy()), qos.large_vectors())
 
     def on_global(m):
         env = from_msg(m)
@@ -88,6 +89,11 @@ def test_rogue_messages_are_rejected_counted_and_left_out(tmp_path):
         fake = make("global", "admm", 2, [env.rows[0] + 0.5, env.rows[1]], agents="0,1", done=1)
         glob.publish(to_msg(fake))
         glob.publish(to_msg(agent1.sign(fake)))
+        # replayed from an earlier run with the same keys: the server's global, agent 1's update
+        glob.publish(to_msg(earlier["server"].sign(make("global", "admm", 2, [env.rows[0] + 0.5, env.rows[1]],
+                                                        agents="0,1"))))
+        pub.publish(to_msg(earlier["agent_1"].sign(make("update", "admm", 1, [mine, mine], agent=1, eps=0,
+                                                        steps=300, stats=seen_obs))))
         seen["sent"], seen["mine"] = True, mine
 
     node.create_subscription(Float64MultiArray, qos.GLOBAL_TOPIC, on_global, qos.large_vectors())
@@ -109,28 +115,32 @@ def test_rogue_messages_are_rejected_counted_and_left_out(tmp_path):
         probe.close()
     assert fed.procs["server"].returncode == 0
     state = checkpoint.load(checkpoint.path_for(out / "checkpoints", 1))[0]
-    assert np.array_equal(state.y, np.mean([seen["y0"], seen["mine"]], axis=0))
+    # y is the honest agent 0's y_i and the robot's own valid one: nothing else entered it (this
+    # test's reader of agent 0's topic may match after its first reply: the server's copy is read)
+    assert np.array_equal(state.y, np.mean([state.y_agents[0], seen["mine"]], axis=0))
+    assert np.array_equal(state.y_agents[1], seen["mine"])
     rejected = dict(checkpoint.load(checkpoint.path_for(out / "checkpoints", 2))[0].rejected)
     # 4 malformed on the wire + 2 registrations; agent 9 has no key; agent 0's registration and
     # update in the robot's hand are forgeries
     # the second update of agent 1 is a duplicate, or, if agent 0's answer closed the phase
     # first, one of a phase that is over: rejected either way
     late = rejected.pop("duplicate", 0) + rejected.pop("wrong phase", 0)
-    assert late == 1 and rejected == {"malformed": 6, "stale": 1, "unsigned": 2, "forged": 2, "too large": 1}, \
-        rejected
+    assert late == 1 and rejected == {"malformed": 6, "stale": 1, "unsigned": 2, "forged": 2, "too large": 1,
+                                      "other run": 1}, rejected
     rows = metrics_rows(out)
     assert rows[0]["participants"] == "2" and rows[1]["participants"] == "1"  # the rogue sits round 2 out
     log = (out / "logs" / "server.log").read_text()
     rejected_lines = [line for line in log.splitlines() if "rejected:" in line]
     # a flood is one line per category per 5 s, and the round's end says how many went unlogged
     firsts = [line for line in rejected_lines if " more " not in line]
-    assert len(firsts) == 6 and any("more 'malformed'" in line for line in rejected_lines), rejected_lines
+    assert len(firsts) == 7 and any("more 'malformed'" in line for line in rejected_lines), rejected_lines
     assert any("too large: 3,89" in line and "refused unread" in line for line in firsts)
     assert any("claims to be from agent_0, signed by agent_1" in line for line in rejected_lines)
     assert all(len(line) < 400 for line in rejected_lines) and "Traceback" not in log
     assert statuses and statuses[-1]["rejected"].get("malformed") == 6
     agent_log = (out / "logs" / "agent_0.log").read_text()
     assert "ignored broadcast: unsigned" in agent_log and "ignored broadcast: forged" in agent_log
+    assert "ignored broadcast: other run: kind=global round=2 from server is validly signed but of run 0123" in agent_log
     assert "shutting down" in agent_log and agent_log.count("shutting down") == 1  # on the real done only
 
 

@@ -117,3 +117,22 @@ def test_a_local_run_gives_each_node_only_its_own_private_key(tmp_path):
                                                                                "server.key"]
     assert stat.S_IMODE(node_keys(tmp_path, "agent_1").stat().st_mode) == 0o700
     assert Verifier.load(keys_dir(tmp_path)).keys.keys() == {"server", "agent_0", "agent_1"}
+
+
+def test_a_run_id_binds_every_message_to_its_federation(fleet):
+    """Robots keep their keys from one training run to the next, and rounds repeat: a message
+    validly signed in another run (or in none) is refused, named as such."""
+    keys, _, _ = fleet
+    now, before = (Signer.load(keys, "agent_0", run) for run in ("aaaa", "bbbb"))
+    verifier = Verifier.load(keys, run="aaaa")
+    msg = now.sign(update())
+    assert msg.extra["run"] == "aaaa" and verifier.check(received(msg)) is None
+    assert verifier.check(received(before.sign(update()))).startswith(
+        "other run: kind=update round=3 from agent_0 is validly signed but of run bbbb, this federation is run aaaa")
+    assert verifier.check(received(Signer.load(keys, "agent_0").sign(update()))).startswith("other run")
+    assert Verifier.load(keys).check(received(before.sign(update()))) is None  # no run id: not checked
+    altered = dataclasses.replace(msg, extra={**msg.extra, "run": "bbbb"})  # the run is under the signature
+    assert verifier.check(received(altered)).startswith("forged")
+    reg = {"agent": 0, "d": 5, "update_topic": "/fednpg/agent_0/update"}
+    assert verifier.check_registration(now.sign_fields(reg)) is None
+    assert verifier.check_registration(before.sign_fields(reg)).startswith("other run: registration")

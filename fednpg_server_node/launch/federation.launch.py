@@ -5,6 +5,7 @@
 Writes the round-0 checkpoint (theta^0) into run_dir, then starts the server and one
 agent per robot namespace (/robot_<i>). ``fednpg run`` does the same without launch.
 """
+import secrets
 from pathlib import Path
 
 from launch import LaunchDescription
@@ -32,17 +33,19 @@ def _nodes(context):
     keys = run_dir / "keys"  # the fleet's public keys; each node's private one alone in nodes/<name>/
     if not keys.exists():
         provision_keys(keys, list(range(n)))
+    run_id = secrets.token_hex(8)  # under every signature: no message of an earlier launch is taken
     write_initial_checkpoint(ck, a["env"], hidden, seed, ServerConfig(algo=a["algo"], seed=seed, obs_norm=obs_norm),
                              list(range(n)),
                              {"algo": a["algo"], "env": a["env"], "seed": seed})
     server = Node(package="fednpg_server_node", executable="fednpg_server", output="screen", parameters=[{
         "run_dir": str(run_dir), "checkpoint": str(ck), "agents": list(range(n)), "algo": a["algo"],
         "iterations": int(a["iterations"]), "seed": seed, "round_timeout_s": float(a["round_timeout_s"]),
-        "obs_norm": obs_norm, "rho": float(task["rho"]), "keys_dir": str(node_keys_dir(keys, SERVER))}])
+        "obs_norm": obs_norm, "rho": float(task["rho"]), "keys_dir": str(node_keys_dir(keys, SERVER)),
+        "run_id": run_id}])
     agents = [Node(package="fednpg_agent_node", executable="fednpg_agent", namespace=f"robot_{i}",
                    name=f"fednpg_agent_{i}", output="screen",  # the name the node gives itself
                    parameters=[{"agent_id": i, "seed": seed, "env_id": a["env"], "algo": a["algo"],
-                                "keys_dir": str(node_keys_dir(keys, principal(i)))}])
+                                "keys_dir": str(node_keys_dir(keys, principal(i))), "run_id": run_id}])
               for i in range(n)]
     return [server, *agents]
 

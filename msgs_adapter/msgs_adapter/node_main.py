@@ -28,6 +28,8 @@ SHARED_PARAMS: dict[str, Spec] = {
                               "(fednpg keys init)")),
     "allow_unsigned": (False, ParamDoc("without keys_dir: run unauthenticated, messages neither signed nor "
                                        "verified")),
+    "run_id": ("", ParamDoc("this federation's run id (fednpg run and fednpg init write one): a validly signed "
+                            "message of another run is refused ('': not checked)")),
 }
 
 
@@ -72,9 +74,9 @@ def guarded(callback: Callable) -> Callable:
 def keys(node: Node, me: str, peers: list[str]) -> tuple[Signer | None, Verifier | None]:
     """This node's signer and its peers' verifier, from the ``keys_dir`` parameter. Without
     keys a node refuses to start unless ``allow_unsigned`` says so (and then warns)."""
-    keys_dir = node.get_parameter("keys_dir").value
+    keys_dir, run = node.get_parameter("keys_dir").value, node.get_parameter("run_id").value
     if keys_dir:
-        return Signer.load(keys_dir, me), Verifier.load(keys_dir, peers)
+        return Signer.load(keys_dir, me, run), Verifier.load(keys_dir, peers, run)
     if not node.get_parameter("allow_unsigned").value:
         raise ConfigError("no keys_dir: messages are signed (fednpg keys init DIR, then -p keys_dir:=DIR), "
                           "or set allow_unsigned:=true to run unauthenticated")

@@ -7,7 +7,9 @@ any topic, and the CRC in a label is no authentication. Every message therefore 
 round fails) and the SHA-256 of the payload. The key that must verify it is the claimed
 sender's: the server's for broadcasts, agent i's for ``agent=i``, whatever topic it came on.
 JSON messages (an agent's registration, the server's status) carry the same signature over
-their other fields.
+their other fields. A federation with a run id (``fednpg run`` and ``fednpg init`` make one)
+puts ``run=<id>`` under every signature and refuses a validly signed message of another run:
+robots keep their keys across training runs, and round numbers repeat.
 
 Key files (``fednpg keys init``): ``server.key`` / ``agent_<i>.key`` (PKCS#8 PEM, mode 0600,
 one per machine) and the matching ``.pub`` files, which every participant may hold.
@@ -31,6 +33,7 @@ from .checks import ConfigError
 from .envelope import AGENT_KINDS, Envelope
 
 SIG = "sig"
+RUN = "run"    # the federation's run id (label key and JSON field), inside the signature
 SERVER = "server"
 
 
@@ -60,11 +63,14 @@ def _fields_bytes(info: dict) -> bytes:
 
 
 class Signer:
-    def __init__(self, key: Ed25519PrivateKey, name: str):
-        self.key, self.name = key, name
+    """Signs as ``name``; with a ``run`` id, every message first gets ``run=`` (so the signature
+    binds it to this federation: robots keep their keys from one training run to the next)."""
+
+    def __init__(self, key: Ed25519PrivateKey, name: str, run: str = ""):
+        self.key, self.name, self.run = key, name, run
 
     @classmethod
-    def load(cls, keys_dir: str | Path, name: str) -> "Signer":
+    def load(cls, keys_dir: str | Path, name: str, run: str = "") -> "Signer":
         path = Path(keys_dir) / f"{name}.key"
         try:
             key = serialization.load_pem_private_key(path.read_bytes(), password=None)
@@ -72,26 +78,30 @@ class Signer:
             raise ConfigError(f"cannot read private key {path}: {err}") from None
         if not isinstance(key, Ed25519PrivateKey):
             raise ConfigError(f"{path} is not an Ed25519 private key")
-        return cls(key, name)
+        return cls(key, name, run)
 
     def sign(self, env: Envelope) -> Envelope:
+        extra = {k: v for k, v in env.extra.items() if k != SIG}
+        env = dataclasses.replace(env, extra={**extra, RUN: self.run} if self.run else extra)
         sig = _b64(self.key.sign(signed_bytes(env)))
-        return dataclasses.replace(env, extra={**{k: v for k, v in env.extra.items() if k != SIG}, SIG: sig})
+        return dataclasses.replace(env, extra={**env.extra, SIG: sig})
 
     def sign_fields(self, info: dict) -> dict:
-        """A JSON message with ``sig=`` over its other fields."""
+        """A JSON message with ``sig=`` over its other fields (and ``run`` with a run id)."""
+        info = {**info, RUN: self.run} if self.run else info
         return {**info, SIG: _b64(self.key.sign(_fields_bytes(info)))}
 
 
 class Verifier:
     """The public keys of a fleet; ``check`` says why a message must not be used, or None."""
 
-    def __init__(self, keys: dict[str, Ed25519PublicKey]):
-        self.keys = keys
+    def __init__(self, keys: dict[str, Ed25519PublicKey], run: str = ""):
+        self.keys, self.run = keys, run
 
     @classmethod
-    def load(cls, keys_dir: str | Path, names: list[str] | None = None) -> "Verifier":
-        """The ``*.pub`` in ``keys_dir``: ``names`` only (each must be there), or every one."""
+    def load(cls, keys_dir: str | Path, names: list[str] | None = None, run: str = "") -> "Verifier":
+        """The ``*.pub`` in ``keys_dir``: ``names`` only (each must be there), or every one.
+        With a ``run`` id, a validly signed message of another run (or of none) is refused."""
         keys = {}
         for path in sorted(Path(keys_dir).glob("*.pub")):
             if names is not None and path.stem not in names:
@@ -106,7 +116,7 @@ class Verifier:
         missing = sorted(set(names or []) - set(keys))
         if missing:
             raise ConfigError(f"no public key for {', '.join(missing)} in {keys_dir} (fednpg keys init)")
-        return cls(keys)
+        return cls(keys, run)
 
     def _verify(self, name: str, sig: str, data: bytes) -> bool:
         try:
@@ -119,12 +129,15 @@ class Verifier:
         """Whose key, if any, made this signature (to name the real sender of a forgery)."""
         return next((name for name in self.keys if self._verify(name, sig, data)), None)
 
-    def _reason(self, claimed: str, sig: str | None, data: bytes, what: str) -> str | None:
+    def _reason(self, claimed: str, sig: str | None, data: bytes, what: str, run: object = None) -> str | None:
         if sig is None:
             return f"unsigned: {what} claims to be from {claimed} and carries no signature"
         if claimed not in self.keys:
             return f"unsigned: {what} claims to be from {claimed}, which has no key in this fleet"
         if self._verify(claimed, sig, data):
+            if self.run and run != self.run:
+                return (f"other run: {what} from {claimed} is validly signed but of run {run or '(none)'}, this "
+                        f"federation is run {self.run} (a message replayed from another run with the same keys?)")
             return None
         real = self.signer_of(sig, data)
         by = f"signed by {real}" if real else "signed by no key of this fleet (or altered)"
@@ -135,14 +148,14 @@ class Verifier:
         (``build`` refuses an agent= on a broadcast, so no agent key can ever vouch for one)."""
         what = f"kind={env.kind} round={env.round}"
         claimed = principal(env.agent) if env.kind in AGENT_KINDS else SERVER
-        return self._reason(claimed, env.extra.get(SIG), signed_bytes(env), what)
+        return self._reason(claimed, env.extra.get(SIG), signed_bytes(env), what, env.extra.get(RUN))
 
     def check_fields(self, info: dict, claimed: str, what: str) -> str | None:
         """A JSON message that must be signed by ``claimed``."""
         sig = info.get(SIG)
         if sig is not None and not isinstance(sig, str):
             return f"malformed: {what}'s sig is not a string"
-        return self._reason(claimed, sig, _fields_bytes(info), what)
+        return self._reason(claimed, sig, _fields_bytes(info), what, info.get(RUN))
 
     def check_registration(self, info: dict) -> str | None:
         return self.check_fields(info, principal(int(info["agent"])), "registration")
