@@ -46,11 +46,12 @@ def report_partition(run: Outcome, partition_s: float) -> None:
     else:
         print(f"  DDS: the far side lost the server {_s(lost - run.start)} after the cut, saw it again "
               f"{_s(None if back is None else back - run.end)} after the heal")
-    if run.heard is not None:
-        print(f"  the agent heard a broadcast again {_s(run.heard[0] - run.end)} after the heal (round {run.heard[1]})")
+    place = run.rejoined_in()
     rejoined = ("never" if c.rejoin_round is None else
                 f"{_s(c.rejoin_s)} after the heal, in round {c.rejoin_round}; rounds closed from the heal up "
-                f"to it: {c.rejoin_rounds} ({', '.join(f'{s:.2f}' for s in c.after_end)} s)")
+                f"to it: {c.rejoin_rounds} ({', '.join(f'{s:.2f}' for s in c.after_end)} s)"
+                + ("" if place is None else f"; rounds opened after DDS found the server again that went "
+                                           f"without it: {place - 1}"))
     print(f"  took part again: {rejoined}")
 
 

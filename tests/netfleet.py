@@ -33,8 +33,6 @@ HERE = Path(__file__).resolve().parent
 NETNS_EXEC = str(HERE / "netns.py")        # Federation runs a .py as a script
 GRAPH_PROBE = str(HERE / "graph_probe.py")
 START_TIMEOUT_S = 240.0                    # four processes importing torch and rclpy on a loaded machine
-# ADMM's agent logs this at the first broadcast it hears after a gap
-MISSED = re.compile(r"\[(\d+\.\d+)\].*agent (\d+): missed the broadcast of rounds? (\d+)(?:-(\d+))?")
 PROBE_LINE = re.compile(r"^(\d+\.\d+) (\d+)$", re.MULTILINE)
 
 
@@ -99,9 +97,9 @@ class Fleet:
         return self
 
     def __exit__(self, *exc: object) -> None:
-        self.far.stop()
-        self.near.stop()
-        self.near.clean_shm()
+        for fed in (self.far, self.near):
+            fed.stop()
+            fed.clean_shm()
 
     @property
     def server(self):
@@ -145,16 +143,6 @@ class Fleet:
                       checkpoint.load(checkpoint.path_for(ck, int(r["round"])))[0].used)
                 for i, (r, closed) in enumerate(zip(rows, self.closed))]
 
-    def heard_again(self, after: float) -> tuple[float, int] | None:
-        """(time.monotonic(), round) of the first broadcast the far agent heard after a gap
-        that began after ``after`` (its log says what it missed), or None."""
-        text = (self.out / "logs" / f"agent_{self.far_agent}.log").read_text()
-        for m in MISSED.finditer(text):
-            t = _monotonic(float(m.group(1)))
-            if int(m.group(2)) == self.far_agent and t > after:
-                return t, int(m.group(4) or m.group(3)) + 1
-        return None
-
     def rejected(self) -> int:
         """Messages the server refused over the run (stale replies, above all)."""
         rows = metrics_rows(self.out)
@@ -163,12 +151,8 @@ class Fleet:
     def server_seen(self) -> list[tuple[float, int]]:
         """(time.monotonic(), publishers on the global topic) each time the far probe's count changed."""
         text = (self.out / "logs" / "graph_probe.log").read_text()
-        return [(_monotonic(float(t)), int(n)) for t, n in PROBE_LINE.findall(text)]
-
-
-def _monotonic(epoch_s: float) -> float:
-    """An epoch timestamp (the ROS logs', the probe's) on time.monotonic()'s clock."""
-    return epoch_s - (time.time() - time.monotonic())
+        offset = time.time() - time.monotonic()  # the probe stamps epoch seconds
+        return [(float(t) - offset, int(n)) for t, n in PROBE_LINE.findall(text)]
 
 
 @dataclass
@@ -217,7 +201,6 @@ class Outcome:
     start: float
     end: float | None = None
     dropped: int = 0                          # packets the partition dropped
-    heard: tuple[float, int] | None = None    # the far agent's first broadcast after the gap
     seen: list[tuple[float, int]] = field(default_factory=list)  # the far probe's view of the server
     rejected: int = 0                         # messages the server refused over the run
 
@@ -233,6 +216,13 @@ class Outcome:
         """When the far side saw the server again after losing it, or None."""
         lost = self.dds_lost()
         return None if lost is None else next((t for t, n in self.seen if t > lost and n > 0), None)
+
+    def rejoined_in(self) -> int | None:
+        """Among the rounds opened once the far side saw the server again, the place (1: the
+        first) of the one the agent took part in, or None."""
+        back, k = self.dds_back(), self.cost.rejoin_round
+        opened = [r.k for r in self.rounds if back is not None and r.opened > back]
+        return opened.index(k) + 1 if k in opened else None
 
 
 def partition_run(out: Path, spec: FleetSpec, partition_s: float, before: int, after: int) -> Outcome:
@@ -250,7 +240,7 @@ def partition_run(out: Path, spec: FleetSpec, partition_s: float, before: int, a
         healed = time.monotonic()
         code = fleet.finish(spec.iterations * 2 * (spec.round_timeout_s + 10))
         return Outcome(code, spec.iterations, fleet.far_agent, fleet.rounds(), cut, healed, dropped,
-                       fleet.heard_again(cut), fleet.server_seen(), fleet.rejected())
+                       fleet.server_seen(), fleet.rejected())
 
 
 def kill_run(out: Path, spec: FleetSpec, before: int, after: int) -> Outcome:

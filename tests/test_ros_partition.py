@@ -41,6 +41,4 @@ def test_a_partitioned_agent_costs_a_deadline_per_round_and_rejoins_after_the_he
     assert all(s <= 2 * TIMEOUT_S + cost.normal_s + SLACK_S for s in cost.spanning), cost.spanning
     # (b) back in one of the first two rounds opened once discovery has found the server again
     assert back is not None, f"the far side never saw the server again after the heal: {run.seen}"
-    rediscovered = [r.k for r in run.rounds if r.opened > back]
-    assert cost.rejoin_round is not None and cost.rejoin_round in rediscovered[:2], \
-        (cost, rediscovered, run.heard)
+    assert run.rejoined_in() in (1, 2), (cost, back - run.end)
