@@ -17,6 +17,7 @@ import os
 import re
 import signal
 import statistics
+import subprocess
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -102,7 +103,7 @@ class Fleet:
             fed.clean_shm()
 
     @property
-    def server(self):
+    def server(self) -> subprocess.Popen:
         return self.near.procs["server"]
 
     def poll(self) -> int:
