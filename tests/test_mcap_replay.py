@@ -2,13 +2,15 @@
 and tampered copies. Fast; the recorded ROS federation is in test_mcap_ros.py."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from mcaputil import cdr, label_of, rewrite, synthetic_run  # noqa: I001  (skips without rclpy)
 
 from fednpg.audit import audit
-from fednpg.replay import load_server_config, replay, summary
+from fednpg.replay import Report, load_server_config, replay, summary
 from fednpg.runs import load_verifier
 from msgs_adapter.codec import from_cdr
 from msgs_adapter.envelope import make
@@ -269,6 +271,24 @@ def test_altered_moments_diverge_at_the_next_global(tmp_path, who):
     assert not report.passed and first.round == 2 and "theta^2" in first.detail, summary(report)
 
 
+def _slip_in(tmp_path, log, signer) -> tuple[Path, Report]:
+    """Agent 0's round-2 update scaled by 1e6, signed by ``signer``, logged just before the
+    real one, then replayed with the run's keys."""
+    def edit(msgs):
+        i = next(i for i in updates(msgs, rnd=2, agent=0) if label_of(msgs[i][-1])["kind"] == "update")
+        env = from_cdr(msgs[i][-1])
+        slipped = signer.sign(make("update", "admm", 2, [env.rows[0] * 1e6, env.rows[1]], agent=0, eps=1,
+                                   ret="1.0", steps=10))
+        msgs.insert(i, (msgs[i][0], msgs[i][1], msgs[i][2] - 1, msgs[i][3] - 1, cdr(slipped)))
+        return msgs
+
+    bad = tamper(tmp_path, log, edit)
+    (bad.parent / "keys").symlink_to(log.parent / "keys")
+    report = run_replay(bad)
+    assert not report.passed and report.first_divergence() is None, summary(report)  # it never entered y
+    return bad, report
+
+
 def test_a_signed_log_replays_and_a_forgery_is_named_with_its_real_signer(tmp_path):
     """Agent 2 (authenticated, but compromised) sends a scaled y_i in agent 0's name in round 2.
     The nodes drop it; replay and audit verify every signature, name agent 2, and the
@@ -279,20 +299,7 @@ def test_a_signed_log_replays_and_a_forgery_is_named_with_its_real_signer(tmp_pa
     assert report.passed and report.max_error == 0.0, summary(report)
     a = audit(log, load_verifier(log, None))
     assert set(a.signatures) == {"verified"} and a.signatures["verified"] == 1 + 3 * (1 + 3 * 3 + 2)
-    mallory = Signer.load(tmp_path / "r" / "keys", "agent_2")
-
-    def edit(msgs):
-        i = next(i for i in updates(msgs, rnd=2, agent=0) if label_of(msgs[i][-1])["kind"] == "update")
-        env = from_cdr(msgs[i][-1])
-        forged = mallory.sign(make("update", "admm", 2, [env.rows[0] * 1e6, env.rows[1]], agent=0, eps=1,
-                                   ret="1.0", steps=10))
-        msgs.insert(i, (msgs[i][0], msgs[i][1], msgs[i][2] - 1, msgs[i][3] - 1, cdr(forged)))
-        return msgs
-
-    bad = tamper(tmp_path, log, edit)
-    (bad.parent / "keys").symlink_to(tmp_path / "r" / "keys")
-    report = run_replay(bad)
-    assert not report.passed and report.first_divergence() is None, summary(report)
+    bad, report = _slip_in(tmp_path, log, Signer.load(tmp_path / "r" / "keys", "agent_2"))
     injected = [p for p in report.problems if p.what == "injected"]
     assert len(injected) == 1 and injected[0].round == 2 and injected[0].agent == 0
     assert "forged: kind=update round=2 claims to be from agent_0, signed by agent_2" in injected[0].detail
@@ -306,20 +313,7 @@ def test_a_message_replayed_from_another_run_with_the_same_keys_is_named(tmp_pat
     from msgs_adapter.signing import Signer
     log = synthetic_run(tmp_path / "r", "admm", rounds=3, d=D, signed=True, run_id="aaaa")
     assert run_replay(log).passed
-    earlier = Signer.load(tmp_path / "r" / "keys", "agent_0", "bbbb")
-
-    def edit(msgs):
-        i = next(i for i in updates(msgs, rnd=2, agent=0) if label_of(msgs[i][-1])["kind"] == "update")
-        env = from_cdr(msgs[i][-1])
-        old = earlier.sign(make("update", "admm", 2, [env.rows[0] * 1e6, env.rows[1]], agent=0, eps=1, ret="1.0",
-                                steps=10))
-        msgs.insert(i, (msgs[i][0], msgs[i][1], msgs[i][2] - 1, msgs[i][3] - 1, cdr(old)))
-        return msgs
-
-    bad = tamper(tmp_path, log, edit)
-    (bad.parent / "keys").symlink_to(tmp_path / "r" / "keys")
-    report = run_replay(bad)
-    assert not report.passed and report.first_divergence() is None, summary(report)
+    _, report = _slip_in(tmp_path, log, Signer.load(tmp_path / "r" / "keys", "agent_0", "bbbb"))
     (injected,) = [p for p in report.problems if p.what == "injected"]
     assert injected.round == 2 and "other run: kind=update round=2 from agent_0 is validly signed but of run bbbb" \
         in injected.detail
