@@ -55,7 +55,7 @@ import numpy as np
 import yaml
 
 from fednpg_server_node.config import ServerConfig
-from fednpg_server_node.server import FedServer, RoundResult, ServerState
+from fednpg_server_node.server import FedServer, RoundResult, ServerState, is_resend
 from msgs_adapter.envelope import AGENT_KINDS, Envelope, EnvelopeError, parse_label
 from msgs_adapter.mcap_io import VECTOR_TYPE, LogError, cdr_layout, log_home, read_log
 from msgs_adapter.signing import Verifier
@@ -276,16 +276,14 @@ class Replayer:
             if u.env is None:
                 self.problem(Problem(k, "injected", f"malformed {u.kind}: {u.error}", u.agent))
                 continue
-            first = srv.received.get(u.env.agent)
+            if is_resend(srv.received.get(u.env.agent), u.env):
+                self.problem(Problem(k, "note", "identical resend of its update", u.agent, fatal=False))
+                continue
             reason = srv.offer(u.env)
             if reason is None:
                 continue
             if reason.startswith("duplicate"):
-                if first is not None and np.array_equal(first.rows, u.env.rows):
-                    self.problem(Problem(k, "note", "identical resend of its update", u.agent, fatal=False))
-                else:
-                    self.problem(Problem(k, "duplicate", "a second, different update (the first one counts)",
-                                         u.agent))
+                self.problem(Problem(k, "duplicate", "a second, different update (the first one counts)", u.agent))
             else:
                 self.problem(Problem(k, "injected", reason, u.agent))
 

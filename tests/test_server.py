@@ -76,6 +76,7 @@ def test_rejections_are_counted_and_never_aggregated():
     assert srv.offer(good0) is None
     assert srv.offer(update(0, 1, 1e6 * np.ones(D), np.ones(D))).startswith("duplicate")
     assert srv.offer(good1) is None
+    assert srv.offer(good1) is None and srv.uplink[1] == good1.payload_bytes  # a resend: taken once, no rejection
     res = srv.close_phase()
     assert np.allclose(res.y, np.ones(D))  # none of the bad vectors got in
     assert sum(srv.state.rejected.values()) == 6 and srv.state.rejected["duplicate"] == 1

@@ -102,6 +102,7 @@ class ServerNode(Node):
         self.live = live_view(p["live_port"], p["live_host"])
         if self.live:
             self.get_logger().info(f"live view on {self.live.url} (Foxglove: open connection, Foxglove WebSocket)")
+        self.matched = 0  # readers matched with the global topic at its last publication
         self.create_timer(0.02, self._tick)
 
     @property
@@ -167,7 +168,7 @@ class ServerNode(Node):
             if isinstance(out, str):
                 self._publish_status()
             else:
-                self.pub.publish(to_msg(self.signer.sign(out) if self.signer else out))
+                self._publish(out)
             return
         if self.server.offer(env) is not None:
             self._publish_status()
@@ -229,6 +230,7 @@ class ServerNode(Node):
                 self._say_waiting(f"open round {self.server.state.round + 1}: {why}")
             return
         if not (self.server.phase_complete() or time.monotonic() > self.deadline):
+            self._resend_to_newcomers()
             self._say_waiting(f"close round {self.server.current_round} ({self.server.expect_kind}): no answer yet "
                               f"from agent(s) {self.server.missing()}, deadline in "
                               f"{self.deadline - time.monotonic():.0f} s")
@@ -246,8 +248,23 @@ class ServerNode(Node):
             self._broadcast(out)
 
     def _broadcast(self, env) -> None:
-        self.pub.publish(to_msg(self.signer.sign(env) if self.signer else env))
+        self._publish(env)
         self.deadline = time.monotonic() + self.timeout
+
+    def _publish(self, env) -> None:
+        self.pub.publish(to_msg(self.signer.sign(env) if self.signer else env))
+        self.matched = self.pub.get_subscription_count()
+
+    def _resend_to_newcomers(self) -> None:
+        """A reader matched since the phase's broadcast, while agents have not answered: send it
+        again (same deadline). The broadcast is VOLATILE, so an agent rediscovered after a
+        partition would otherwise wait for the next round; the others answer from their cache,
+        and the server takes an identical copy once."""
+        if self.pub.get_subscription_count() > self.matched and self.server.missing():
+            self.get_logger().info(f"round {self.server.current_round}: a reader joined, re-sending the "
+                                   f"{self.server.broadcast.kind} for agent(s) {self.server.missing()}")
+            self._publish(self.server.resend())
+        self.matched = min(self.matched, self.pub.get_subscription_count())
 
     def _report(self, row: dict, res: RoundResult) -> None:
         """The round's numbers and health: WARN when an agent was left out or a message refused."""

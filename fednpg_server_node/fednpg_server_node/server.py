@@ -184,6 +184,11 @@ class FedServer:
         return make("global", self.cfg.algo, rnd, [self.state.theta, self.state.y], stats=obs,
                     agents=",".join(map(str, agents)), **used, **extra)
 
+    def resend(self) -> Envelope:
+        """The phase's broadcast once more (counted as downlink): for agents that missed it."""
+        self.downlink += self.broadcast.payload_bytes
+        return self.broadcast
+
     def _send(self, msg: Envelope) -> Envelope:
         self.broadcast = msg
         self.downlink += msg.payload_bytes
@@ -200,7 +205,11 @@ class FedServer:
         return self.state.round + 1 if self.round_open else self.state.round
 
     def offer(self, msg: Envelope) -> str | None:
-        """Take an agent's message; return None if accepted, else the one-line reason."""
+        """Take an agent's message; return None if accepted, else the one-line reason. An
+        identical copy of a message already taken (an agent answers a re-sent broadcast again,
+        from its cache) is taken once and not counted as a rejection."""
+        if is_resend(self.received.get(msg.agent), msg):
+            return None
         reason = self._check(msg)
         if reason is not None:
             return self.reject(reason.split(":")[0], reason)
@@ -286,7 +295,7 @@ class FedServer:
         if self.ask is None and len(self.received) < min(self.cfg.min_agents, len(self.selected)):
             self.log(f"round {self.current_round}: {len(self.received)} of {len(self.selected)} agents "
                      f"answered, quorum is {self.cfg.min_agents}: re-broadcasting")
-            self.downlink += self.broadcast.payload_bytes
+            self.resend()
             return None
         if self.missing():
             self.log(f"round {self.current_round}: no answer from agent(s) {self.missing()} "
@@ -355,6 +364,12 @@ class FedServer:
         self.state.rng_state = self.rng.bit_generator.state
         self._reset_round()
         return res
+
+
+def is_resend(first: Envelope | None, msg: Envelope) -> bool:
+    """``msg`` is a byte-identical copy of ``first`` (label, rows and stats)."""
+    return (first is not None and first.label() == msg.label() and np.array_equal(first.rows, msg.rows)
+            and np.array_equal(first.stats, msg.stats))
 
 
 def _mean(msgs: list[Envelope], key: str) -> float:
