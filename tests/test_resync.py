@@ -34,18 +34,34 @@ def assert_consensus(pool, server) -> None:
     assert np.abs(sum(mine.values())).max() < 1e-12 * scale
 
 
-def round_without(pool, server, absent: int) -> RoundResult:
-    """A round whose broadcasts agent ``absent`` does not hear (a partition)."""
-    msg = server.open_round()
+def deliver(pool, server, msg, absent: int | None = None) -> list[str]:
+    """``msg`` to every agent but ``absent``, a resync answered as the server node does; the
+    server's reasons for the replies it refused."""
+    refused = []
+    for agent in pool.agents:
+        reply = agent.handle(msg) if agent.id != absent else None
+        if reply is not None and reply.kind == "resync":
+            refused += deliver(pool, server, server.resync(reply))
+        elif reply is not None and (reason := server.offer(reply)) is not None:
+            refused.append(reason)
+    return refused
+
+
+def finish(pool, server, msg, absent: int | None = None) -> tuple[RoundResult, list[str]]:
+    refused = []
     while True:
-        for agent in pool.agents:
-            reply = agent.handle(msg) if agent.id != absent else None
-            if reply is not None:
-                assert server.offer(reply) is None
+        refused += deliver(pool, server, msg, absent)
         out = server.close_phase()
         if isinstance(out, RoundResult):
-            return out
+            return out, refused
         msg = out if out is not None else msg
+
+
+def round_without(pool, server, absent: int) -> RoundResult:
+    """A round whose broadcasts agent ``absent`` does not hear (a partition)."""
+    res, refused = finish(pool, server, server.open_round(), absent)
+    assert not refused
+    return res
 
 
 @pytest.mark.parametrize("fraction", [1.0, 0.67])
@@ -87,6 +103,25 @@ def test_an_agent_restarted_afresh_takes_its_state_over():
     assert log and "asking the server for the y_i and lambda_i" in log[0]
 
 
+def test_an_agent_restarted_after_its_reply_was_taken_resyncs_again():
+    """It answered round 4, the server took the reply, it died before saving and came back with
+    no state; the round's broadcast is re-sent. It catches up, answers again (refused: the
+    server keeps the first reply), and the next global's ycrc= shows that the y_i the server
+    holds is not its pending one: it takes the server's over instead of committing its own."""
+    cfg = from_dict(SMALL)
+    pool, server = build(cfg)
+    for _ in range(3):
+        run_round(pool, server)
+    msg = server.open_round()
+    assert deliver(pool, server, msg) == [] and sorted(server.received) == [0, 1, 2]
+    pool.agents[1] = FedAgent(1, cfg.agent, cfg.seed)  # crashed before its state was saved
+    assert [r.split(":")[0] for r in deliver(pool, server, server.resend())] == ["duplicate"]
+    finish(pool, server, server.broadcast)
+    assert "1:" in server._global(5, [0, 1, 2]).extra["ycrc"]
+    run_round(pool, server)
+    assert_consensus(pool, server)
+
+
 def test_a_resync_is_refused_when_it_cannot_be_answered():
     pool, server = build(from_dict(SMALL))
     run_round(pool, server)
@@ -98,6 +133,7 @@ def test_a_resync_is_refused_when_it_cannot_be_answered():
     dual = server.resync(ask(2, agent=1))
     assert (dual.kind, dual.extra["to"], dual.extra["member"]) == ("dual", "1", "1")
     assert np.array_equal(dual.rows[1], server.state.lam_agents[1])
+    assert server.resync(ask(2, agent=1)).startswith("duplicate")  # a replayed request within 1 s: no flood
     cg_pool, cg_server = build(from_dict({**SMALL, "algo": "fednpg-cg", "cg_iters": 2}))
     run_round(cg_pool, cg_server)
     cg_server.open_round()

@@ -68,6 +68,7 @@ class FedAgent:
         self.report: RoundReport | None = None
         self._replies: dict[tuple, Envelope | None] = {}  # this round's replies, by ``_key``
         self._held: Envelope | None = None  # a global answered once the server's dual state is in
+        self.changed = False
 
     @property
     def d(self) -> int:
@@ -113,12 +114,15 @@ class FedAgent:
         validly signed one) is refused: it would take the dual step twice.
         """
         key = _key(msg)
+        self.changed = False  # set when this message moved the agent's state (worth saving)
         if key in self._replies:
             return self._replies[key]
         if msg.kind == "global" and msg.round <= self.heard:
             raise EnvelopeError(f"global of round {msg.round}, but this agent has taken round {self.heard}'s "
                                 f"(an old or replayed broadcast)")
         reply = self._reply(msg)
+        self.changed = reply is not None or msg.kind == "global" or (msg.kind == "dual" and self._held is None
+                                                                    and msg.extra.get("to") == str(self.id))
         if msg.kind == "global":
             self._replies, self.heard = {}, msg.round
         self._replies[key] = reply
@@ -132,10 +136,11 @@ class FedAgent:
             if moments is not None and moments.mean.size != self.spec.obs_dim:
                 raise EnvelopeError(f"broadcast has moments of {moments.mean.size} observation dims, "
                                     f"this agent's env has {self.spec.obs_dim}")
-            if self.strategy.needs_resync(msg):
+            if self.strategy.needs_resync(self.id, msg):
                 self._held = msg
-                self.log(f"agent {self.id}: the broadcast of round {msg.round} follows round {self.heard}'s: "
-                         f"asking the server for the y_i and lambda_i it holds")
+                self.log(f"agent {self.id}: round {msg.round}'s broadcast (the last one it took: round "
+                         f"{self.heard}'s) shows missed dual steps or another y_i than its own: asking the "
+                         f"server for the y_i and lambda_i it holds")
                 return make("resync", self.cfg.algo, msg.round, np.array([float(self.heard)]), agent=self.id)
             self.strategy.observe(self.id, msg)
             return self._answer_global(msg)

@@ -174,9 +174,10 @@ class AgentNode(Node):
             self.pub.publish(to_msg(self.signer.sign(reply) if self.signer else reply))
             self.answered = (env.round, env.kind)
             self.telemetry.report()
-        if self.ring is not None and (reply is not None or env.kind in ("global", "dual")):
+        if self.ring is not None and self.agent.changed:
             # after the reply is out (durability never delays a round); a global this agent was
-            # not selected for still moved its dual variable, and a dual message may have set it
+            # not selected for still moved its dual variable, and its dual message set it; a
+            # re-sent copy (answered from the cache) or another agent's dual changed nothing
             self.ring.save(env.round, self.agent.state())
         if reply is None:
             return

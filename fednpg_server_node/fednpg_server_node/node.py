@@ -102,7 +102,8 @@ class ServerNode(Node):
         self.live = live_view(p["live_port"], p["live_host"])
         if self.live:
             self.get_logger().info(f"live view on {self.live.url} (Foxglove: open connection, Foxglove WebSocket)")
-        self.matched = 0  # readers matched with the global topic at its last publication
+        self.matched = 0          # readers matched with the global topic, as last seen
+        self.resent_for: set[int] = set()  # agents the open phase's broadcast was re-sent for
         self.create_timer(0.02, self._tick)
 
     @property
@@ -131,12 +132,13 @@ class ServerNode(Node):
         if forged:  # a rogue registering first used to hijack the agent's slot
             self.server.reject(forged.split(":")[0], forged)
             return
-        if agent in self.registered:
-            return
         refused = self.server.refuses(agent, d, algo, rho)
-        if refused:  # signed and bound to its registration's nonce: the agent exits on it
+        if refused:  # signed and bound to its registration's nonce: the agent exits on it (a robot
+            # restarted with another params file too, not only at its first registration)
             self.server.reject(refused.split(":")[0], f"registration refused, agent told: {refused}")
             self._publish_status({"agent": agent, "nonce": info.get("nonce"), "reason": refused})
+            return
+        if agent in self.registered:
             return
         self.registered[agent] = topic
         self.agent_nodes[agent] = str(info.get("node", ""))
@@ -200,13 +202,21 @@ class ServerNode(Node):
                f"{self.cfg.min_agents} listening agents is enough")
         return everyone or late, why
 
+    def _subscriber_nodes(self) -> Counter:
+        return Counter(f"{i.node_namespace.rstrip('/')}/{i.node_name}"
+                       for i in self.get_subscriptions_info_by_topic(self.pub.topic_name))
+
     def _listening(self) -> int:
         """Registered agents whose node subscribes to the global topic (by node name, so a
         recorder or a monitor subscribing too cannot make a missing agent look present)."""
-        subs = Counter(f"{i.node_namespace.rstrip('/')}/{i.node_name}"
-                       for i in self.get_subscriptions_info_by_topic(self.pub.topic_name))
+        subs = self._subscriber_nodes()
         wanted = Counter(self.agent_nodes.get(a, "") for a in self.registered)
         return sum(min(subs[n], k) for n, k in wanted.items() if n) + wanted.get("", 0)
+
+    def _listening_among(self, agents: list[int]) -> set[int]:
+        """Those of ``agents`` whose node (as registered) subscribes to the global topic."""
+        subs = self._subscriber_nodes()
+        return {a for a in agents if self.agent_nodes.get(a) and subs[self.agent_nodes[a]]}
 
     def _say_waiting(self, why: str) -> None:
         now = time.monotonic()
@@ -249,6 +259,7 @@ class ServerNode(Node):
 
     def _broadcast(self, env) -> None:
         self._publish(env)
+        self.resent_for: set[int] = set()
         self.deadline = time.monotonic() + self.timeout
 
     def _publish(self, env) -> None:
@@ -256,15 +267,20 @@ class ServerNode(Node):
         self.matched = self.pub.get_subscription_count()
 
     def _resend_to_newcomers(self) -> None:
-        """A reader matched since the phase's broadcast, while agents have not answered: send it
-        again (same deadline). The broadcast is VOLATILE, so an agent rediscovered after a
-        partition would otherwise wait for the next round; the others answer from their cache,
-        and the server takes an identical copy once."""
-        if self.pub.get_subscription_count() > self.matched and self.server.missing():
-            self.get_logger().info(f"round {self.server.current_round}: a reader joined, re-sending the "
-                                   f"{self.server.broadcast.kind} for agent(s) {self.server.missing()}")
-            self._publish(self.server.resend())
-        self.matched = min(self.matched, self.pub.get_subscription_count())
+        """A missing agent's node matched the global topic again since the phase's broadcast
+        (a partition healed): send it again, once per agent and phase, same deadline. The
+        broadcast is VOLATILE, so the agent would otherwise wait for the next round; the others
+        answer from their cache, and the server takes an identical copy once. Another reader
+        (a recorder, anyone on the domain) triggers nothing."""
+        count = self.pub.get_subscription_count()
+        if count > self.matched and self.server.missing():
+            back = self._listening_among(self.server.missing()) - self.resent_for
+            if back:
+                self.get_logger().info(f"round {self.server.current_round}: agent(s) {sorted(back)} listening "
+                                       f"again, re-sending the {self.server.broadcast.kind}")
+                self.resent_for |= back
+                self._publish(self.server.resend())
+        self.matched = count
 
     def _report(self, row: dict, res: RoundResult) -> None:
         """The round's numbers and health: WARN when an agent was left out or a message refused."""

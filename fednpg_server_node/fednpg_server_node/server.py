@@ -10,6 +10,7 @@ step rule (``step_rule.py``) decide what each phase's replies become.
 from __future__ import annotations
 
 import math
+import time
 from collections import Counter
 from dataclasses import dataclass, field
 from typing import Callable
@@ -27,6 +28,7 @@ from .step_rule import STEP_RULES
 from .strategies import SERVER_STRATEGIES, Ask, Direction, Outcome
 
 REJECT_LOG_INTERVAL_S = 5.0
+RESYNC_INTERVAL_S = 1.0  # an agent's resync is answered at most once per this many seconds
 LABEL_ROOM = 64 * 1024  # CDR header, layout and label of any honest message
 MAX_BATCH = 10_000_000  # env steps one agent can claim for one round's batch
 # Label values the server reads from a round's first-phase messages, and how they must parse.
@@ -134,6 +136,7 @@ class FedServer:
         self.broadcast: Envelope | None = None
         self.downlink = 0
         self.uplink: Counter = Counter()
+        self._duals: dict[int, float] = {}  # when each agent's resync was last answered this round
 
     def open_round(self) -> Envelope:
         """Select this round's agents and return the global broadcast (theta, y)."""
@@ -160,6 +163,9 @@ class FedServer:
             return self.reject("unknown agent", f"unknown agent: {who} is not in {self.agent_ids}")
         if not self.round_open or msg.round != self.current_round:
             return self.reject("stale", f"stale: {who}, server is at round {self.current_round}")
+        last = self._duals.get(msg.agent)
+        if last is not None and time.monotonic() - last < RESYNC_INTERVAL_S:  # a replayed request must not flood
+            return self.reject("duplicate", f"duplicate: {who}: answered {time.monotonic() - last:.1f} s ago")
         rows = self.strategy.agent_state(self.state, msg.agent)
         if rows is None:
             return self.reject("wrong algo", f"wrong algo: {who}: the server keeps no lambda_i of this agent "
@@ -169,6 +175,7 @@ class FedServer:
         out = make("dual", self.cfg.algo, msg.round, list(rows) if member else [zeros, zeros],
                    to=str(msg.agent), member=str(int(member)))
         self.downlink += out.payload_bytes
+        self._duals[msg.agent] = time.monotonic()
         self.log(f"round {msg.round}: agent {msg.agent} missed broadcasts since round {int(msg.rows[0][0])}: "
                  f"sent it {'its y_i and lambda_i' if member else 'that it is not in the consensus yet'}")
         return out
@@ -182,7 +189,7 @@ class FedServer:
         obs = self.state.obs.vector() if self.state.obs is not None else None
         used = {"used": ",".join(map(str, self.state.used))} if self.state.used else {}
         return make("global", self.cfg.algo, rnd, [self.state.theta, self.state.y], stats=obs,
-                    agents=",".join(map(str, agents)), **used, **extra)
+                    agents=",".join(map(str, agents)), **used, **self.strategy.global_extra(self.state), **extra)
 
     def resend(self) -> Envelope:
         """The phase's broadcast once more (counted as downlink): for agents that missed it."""

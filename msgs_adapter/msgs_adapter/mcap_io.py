@@ -144,6 +144,7 @@ class BagWriter:
         self._file = open(self.parts[-1].path, "wb")
         self._writer = Writer(self._file, chunk_size=self.chunk_size, compression=COMPRESSION[self.compression])
         self._writer.start(profile="ros2", library="fednpg_recorder (python mcap)")
+        self._file.flush()  # the header on disk before the metadata lists the file (a SIGKILL now)
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._write_metadata()

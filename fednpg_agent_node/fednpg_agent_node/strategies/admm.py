@@ -3,11 +3,16 @@ from __future__ import annotations
 
 import numpy as np
 
-from msgs_adapter.envelope import Envelope, make
+from msgs_adapter.envelope import Envelope, checksum, make
 
 from ..local_problem import LocalProblem
 from .admm_state import AdmmState
 from .base import AgentStrategy
+
+
+def _digests(text: str) -> dict[str, str]:
+    """``0:1a2b3c4d,2:...`` -> {"0": "1a2b3c4d", ...} (what does not parse is left out)."""
+    return dict(part.split(":", 1) for part in text.split(",") if part.count(":") == 1)
 
 
 class AdmmAgent(AgentStrategy):
@@ -30,11 +35,16 @@ class AdmmAgent(AgentStrategy):
         used = str(agent) in msg.extra.get("used", "").split(",")
         self.admm.observe(msg.rows[1], self.cfg.rho, used)
 
-    def needs_resync(self, msg: Envelope) -> bool:
+    def needs_resync(self, agent: int, msg: Envelope) -> bool:
         """It missed a global (a partition, a restart from an older state, or none at all after
-        round 1): its lambda_i lacks dual steps and its y_i may not be the one the server holds,
-        so sum_i lambda_i = 0 would break. The server's mirror has both (``resync``)."""
-        return msg.round > 1 and self._heard < msg.round - 1
+        round 1): its lambda_i lacks dual steps and its y_i may not be the one the server holds;
+        or the server took another y_i of it than the one it holds pending (it restarted after
+        its reply was taken, and answered the round again). Either way sum_i lambda_i = 0 would
+        break. The server's mirror has both (``resync``)."""
+        if msg.round > 1 and self._heard < msg.round - 1:
+            return True
+        held = _digests(msg.extra.get("ycrc", "")).get(str(agent))
+        return self.admm.pending is not None and held is not None and held != checksum(self.admm.pending)
 
     def take_over(self, msg: Envelope) -> None:
         member = msg.extra.get("member") == "1"

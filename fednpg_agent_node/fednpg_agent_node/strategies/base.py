@@ -36,7 +36,7 @@ class AgentStrategy:
     def observe(self, agent: int, msg: Envelope) -> None:
         """Every global broadcast, whether or not this agent is selected (ADMM's dual step)."""
 
-    def needs_resync(self, msg: Envelope) -> bool:
+    def needs_resync(self, agent: int, msg: Envelope) -> bool:
         """Must this agent take its state over from the server before it answers this global?"""
         return False
 

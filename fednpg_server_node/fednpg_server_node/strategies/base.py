@@ -53,6 +53,10 @@ class ServerStrategy:
         """A later phase this strategy asked for has closed."""
         raise NotImplementedError(f"{self.cfg.algo} has no later phases")
 
+    def global_extra(self, state) -> dict[str, str]:
+        """Label keys of the global broadcast that this algorithm adds."""
+        return {}
+
     def on_broadcast(self, state) -> None:
         """A global broadcast of ``state.y`` is about to go out (agents take their dual step)."""
 
