@@ -8,7 +8,10 @@ import subprocess
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
+
+from fednpg_server_node import checkpoint
 
 rclpy = pytest.importorskip("rclpy", reason="needs ROS 2 (pip install 'ros-jazzy-rclpy[fastrtps]')")
 
@@ -57,6 +60,19 @@ def metrics_rows(run: Path) -> list[dict]:
         return []
     with open(path) as f:
         return [r for r in csv.DictReader(f) if r.get("skipped") is not None]
+
+
+def assert_same_run(ros: Path, sim: Path, rounds: int, ignore: tuple[str, ...] = ("wall_time_s",)) -> None:
+    """The ROS run is the simulator's, bit for bit: the server checkpoint after every round
+    (theta, y, merged observation moments) and every metrics row, the ``ignore``d columns aside
+    (wall time; the ``rejected`` count of a run under attack)."""
+    for k in range(1, rounds + 1):
+        r, s = (checkpoint.load(checkpoint.path_for(run / "checkpoints", k))[0] for run in (ros, sim))
+        assert np.array_equal(r.theta, s.theta) and np.array_equal(r.y, s.y), f"round {k}: theta or y differ"
+        assert (r.obs is None) == (s.obs is None) and (r.obs is None or np.array_equal(
+            r.obs.vector(), s.obs.vector())), f"round {k}: the merged observation moments differ"
+    strip = lambda rows: [{k: v for k, v in row.items() if k not in ignore} for row in rows]  # noqa: E731
+    assert strip(metrics_rows(ros)) == strip(metrics_rows(sim))
 
 
 def our_processes(run: Path) -> list[str]:

@@ -11,7 +11,7 @@ import threading
 import numpy as np
 import pytest
 
-from rosutil import fresh_domain, metrics_rows, our_processes, wait_for  # noqa: I001  (skips without rclpy)
+from rosutil import assert_same_run, fresh_domain, metrics_rows, our_processes, wait_for  # noqa: I001  (skips without rclpy)
 
 from fednpg import cli
 from fednpg.config import from_dict
@@ -21,10 +21,6 @@ from fednpg.simulate import simulate
 from fednpg_server_node import checkpoint
 
 SWIMMER_3 = {"env": "Swimmer-v4", "agents": 3, "iterations": 3, "steps": 600, "seed": 4, "keep_checkpoints": 0}
-
-
-def thetas(run_dir, rounds):
-    return [checkpoint.load(checkpoint.path_for(run_dir / "checkpoints", k))[0] for k in rounds]
 
 
 @pytest.mark.parametrize("overrides", [{}, {"agents": 4, "fraction": 0.5, "iterations": 4, "obs_norm": False}],
@@ -42,13 +38,7 @@ def test_ros_run_is_bit_identical_to_simulator(tmp_path, overrides):
     assert run(cfg, tmp_path / "ros", LaunchOptions(round_timeout_s=120, domain_id=fresh_domain(),
                                                     namespaces=True), progress=False) == 0
     simulate(cfg, tmp_path / "sim", progress=False)
-    rounds = list(range(1, cfg.iterations + 1))
-    for ros, sim in zip(thetas(tmp_path / "ros", rounds), thetas(tmp_path / "sim", rounds), strict=True):
-        assert np.array_equal(ros.theta, sim.theta) and np.array_equal(ros.y, sim.y)
-        assert (ros.obs is None) == (sim.obs is None) and (ros.obs is None or np.array_equal(
-            ros.obs.vector(), sim.obs.vector()))
-    strip = lambda rows: [{k: v for k, v in r.items() if k != "wall_time_s"} for r in rows]  # noqa: E731
-    assert strip(metrics_rows(tmp_path / "ros")) == strip(metrics_rows(tmp_path / "sim"))
+    assert_same_run(tmp_path / "ros", tmp_path / "sim", cfg.iterations)
     assert not our_processes(tmp_path / "ros")
     logs = sorted(p.name for p in (tmp_path / "ros" / "logs").iterdir())
     assert logs == [f"agent_{i}.log" for i in range(cfg.agents)] + ["server.log"]
@@ -233,11 +223,7 @@ def test_a_killed_federation_resumes_bit_for_bit(tmp_path):
     assert 4 <= stopped_at < 30
     assert cli.main(["run", "--resume", "--out", str(out), "--domain-id", str(fresh_domain()), "--quiet"]) == 0
     simulate(from_dict({**SWIMMER_3, "iterations": 30, "keep_checkpoints": 0}), tmp_path / "sim", progress=False)
-    rounds = list(range(1, 31))
-    for ros, sim in zip(thetas(out, rounds), thetas(tmp_path / "sim", rounds), strict=True):
-        assert np.array_equal(ros.theta, sim.theta) and np.array_equal(ros.y, sim.y)
-    strip = lambda rows: [{k: v for k, v in r.items() if k != "wall_time_s"} for r in rows]  # noqa: E731
-    assert strip(metrics_rows(out)) == strip(metrics_rows(tmp_path / "sim"))
+    assert_same_run(out, tmp_path / "sim", 30)
     logs = {p.name: p.read_text() for p in (out / "logs").iterdir()}
     assert all("restored its state after round" in logs[f"agent_{i}.log"] for i in range(3))
 
