@@ -1,0 +1,79 @@
+"""A federation under attack trains exactly as a clean one (issue #11, "How it is shown").
+
+A rogue node on the domain holds no private key of the fleet (``tests/rogue.py``): it knows
+the public keys and records the wire, and on every round floods the fleet with every attack
+it can make: unsigned and wrongly signed updates in the agents' names and globals in the
+server's (one round ahead, theta + 0.5; done=1), the run's own signed messages of earlier
+rounds replayed, edited copies of them (another round, another run=), malformed labels and
+layouts, NaN and oversized payloads, hijacked and junk registrations, forged refusals. The
+run's theta after every round is then the simulator's for the same config, bit for bit, with
+each kind of attack refused and counted. As in tests/test_ros_federation.py, the bit-identity
+needs every honest message in time: the deadline is generous.
+"""
+from __future__ import annotations
+
+from rosutil import Probe, assert_same_run, fresh_domain, metrics_rows, our_processes, wait_for  # noqa: I001
+
+from msgs_adapter.dds_env import apply_large_message_profile
+
+apply_large_message_profile()
+
+from rogue import Rogue  # noqa: E402
+
+from fednpg.config import from_dict  # noqa: E402
+from fednpg.launch import Federation, LaunchOptions, node_params, prepare, ros_env  # noqa: E402
+from fednpg.simulate import simulate  # noqa: E402
+from fednpg_server_node import checkpoint  # noqa: E402
+
+CFG = {"env": "Swimmer-v4", "agents": 2, "iterations": 4, "steps": 300, "hidden": [16, 16], "seed": 5,
+       "keep_checkpoints": 0}
+REFUSED = {"malformed", "too large", "unsigned", "forged", "stale"}  # each must be counted
+LATE_COPIES = {"duplicate", "wrong phase"}  # a replay of this round's update: which one depends on timing
+
+
+def test_a_flood_of_attacks_leaves_the_run_bit_identical_to_a_clean_one(tmp_path):
+    cfg = from_dict(CFG)
+    out, domain = tmp_path / "ros", fresh_domain()
+    prepare(cfg, out)
+    server_p, agents_p = node_params(cfg, out, LaunchOptions(round_timeout_s=60))
+    d = int(checkpoint.load(checkpoint.path_for(out / "checkpoints", 0))[0].theta.size)
+    fed = Federation(out, ros_env(domain))
+    probe = Probe(domain, "rogue")
+    rogue = Rogue(probe, out / "keys", d)
+    try:
+        rogue.bogus_registrations()
+        fed.start_nodes(server_p, agents_p, namespaces=True)
+
+        def finished() -> bool:
+            probe.executor.spin_once(timeout_sec=0.05)
+            return not fed.alive()  # the agents too: each stops on the server's real done=1
+        wait_for(finished, 180, "the federation to finish", step=0)
+    finally:
+        fed.stop()
+        fed.clean_shm()
+        probe.close()
+    logs = {name: (out / "logs" / f"{name}.log").read_text() for name in fed.procs}
+    assert {name: p.returncode for name, p in fed.procs.items()} == dict.fromkeys(fed.procs, 0), logs
+    simulate(cfg, tmp_path / "sim", progress=False)
+    assert_same_run(out, tmp_path / "sim", cfg.iterations, ignore=("wall_time_s", "rejected"))
+    rows = metrics_rows(out)
+    assert [r["participants"] for r in rows] == [str(cfg.agents)] * cfg.iterations
+    # what the rogue did: every attack in every round, replays and edited copies from round 2 on
+    assert rogue.flooded == set(range(1, cfg.iterations + 1)), rogue.flooded
+    assert all(rogue.sent[a] for a in ("replay of an earlier broadcast", "replay of an earlier update",
+                                       "replay with run= edited", "update in an agent's name, a real signature",
+                                       "replay of this round's update", "refusal of an agent")), rogue.sent
+    assert rogue.own_subscribers == 0  # no hijacked slot: the server never read the rogue's topic
+    rejected = dict(checkpoint.load(checkpoint.path_for(out / "checkpoints", cfg.iterations))[0].rejected)
+    assert all(rejected.get(c) for c in REFUSED) and set(rejected) <= REFUSED | LATE_COPIES, rejected
+    assert sum(rejected.get(c, 0) for c in LATE_COPIES), rejected
+    assert int(rows[-1]["rejected"]) == sum(rejected.values())
+    server = logs["server"]
+    assert "rejected: forged: registration claims to be from agent_0, signed by no key of this fleet" in server
+    assert not any("Traceback" in log or "message dropped" in log for log in logs.values()), logs  # no bug reached
+    assert all(len(line) < 400 for line in server.splitlines())
+    for i in range(cfg.agents):
+        agent = logs[f"agent_{i}"]
+        assert "ignored broadcast: unsigned" in agent and "ignored broadcast: forged" in agent, agent
+        assert agent.count("shutting down") == 1
+    assert not our_processes(out)
