@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import re
+import time
 from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
@@ -122,8 +123,9 @@ class Rogue:
         self.status: dict | None = None                      # the server's latest signed status
         self.flooded: set[int] = set()                       # rounds whose global set off a flood
         self.own_subscribers = 0  # the most readers its own topic had: a hijacked slot would make it 1
+        self.unmatched: set[str] = set()  # topics a flood went to before every reader had matched
         self.pubs: dict[str, Publisher] = {}
-        self.glob = self._publisher(qos.GLOBAL_TOPIC)
+        self._publisher(qos.GLOBAL_TOPIC)  # now: DDS takes a while to match a new writer
         self.own = self._publisher(ROGUE_TOPIC)
         self.reg = self.node.create_publisher(String, qos.REGISTER_TOPIC, qos.registration())
         self.fake_status = self.node.create_publisher(String, qos.STATUS_TOPIC, qos.registration())
@@ -194,7 +196,7 @@ class Rogue:
         sig = env.extra.get(SIG)
         if sig is None or sig in self.captured or self.genuine.check(env) is not None:
             return
-        env = dataclasses.replace(env, rows=env.rows.copy(), stats=env.stats.copy())  # msg.data is reused
+        env = dataclasses.replace(env, rows=env.rows.copy(), stats=env.stats.copy())  # not views of msg.data
         self.captured[sig] = (topic, env)
         self.own_subscribers = max(self.own_subscribers, self.own.get_subscription_count())
         if topic != qos.GLOBAL_TOPIC:
@@ -206,6 +208,7 @@ class Rogue:
     # ---- the flood --------------------------------------------------------------------
     def flood(self, g: Envelope) -> None:
         """Every attack, once, on the round ``g`` opens."""
+        self._await_readers()
         self._replays(g.round)
         self._forged_broadcasts(g)
         for agent, info in sorted(self.registrations.items()):
@@ -214,6 +217,18 @@ class Rogue:
         self._forged_updates(g, 0, ROGUE_TOPIC)
         for topic in [qos.GLOBAL_TOPIC, ROGUE_TOPIC, *(str(i["update_topic"]) for i in self.registrations.values())]:
             self._breakage(g, topic)
+
+    def _await_readers(self, timeout_s: float = 10.0) -> None:
+        """Until the rogue's writers have matched every reader it attacks: each agent's on the
+        global topic, the server's on each update topic (and its own reader of each). A round
+        can be over before DDS has matched a new writer, and a VOLATILE sample published
+        before the match is lost to that reader: the first flood once reached no agent."""
+        want = {qos.GLOBAL_TOPIC: 1 + len(self.registrations),
+                **{str(info["update_topic"]): 2 for info in self.registrations.values()}}
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end and any(self.pubs[t].get_subscription_count() < n for t, n in want.items()):
+            time.sleep(0.01)  # matching happens in DDS's threads, not in this executor
+        self.unmatched |= {t for t, n in want.items() if self.pubs[t].get_subscription_count() < n}
 
     def _replays(self, rnd: int) -> None:
         """Every signed message of the run's earlier rounds, unchanged; and the newest broadcast

@@ -9,8 +9,15 @@ layouts, NaN and oversized payloads, hijacked and junk registrations, forged ref
 run's theta after every round is then the simulator's for the same config, bit for bit, with
 each kind of attack refused and counted. As in tests/test_ros_federation.py, the bit-identity
 needs every honest message in time: the deadline is generous.
+
+The rogue records the wire, so the fleet starts as for ``fednpg run --record``: round 1 waits
+for one more listener on every topic, the rogue, and so it hears round 1 whole. Without that
+the federation (a round takes 0.2 s here) was over before DDS had handed the rogue the agents'
+registrations, in some runs: an attacker that is too slow attacks less, which tests nothing.
 """
 from __future__ import annotations
+
+import re
 
 from rosutil import Probe, assert_same_run, fresh_domain, metrics_rows, our_processes, wait_for  # noqa: I001
 
@@ -35,7 +42,7 @@ def test_a_flood_of_attacks_leaves_the_run_bit_identical_to_a_clean_one(tmp_path
     cfg = from_dict(CFG)
     out, domain = tmp_path / "ros", fresh_domain()
     prepare(cfg, out)
-    server_p, agents_p = node_params(cfg, out, LaunchOptions(round_timeout_s=60))
+    server_p, agents_p = node_params(cfg, out, LaunchOptions(round_timeout_s=60, record=True))  # see above
     d = int(checkpoint.load(checkpoint.path_for(out / "checkpoints", 0))[0].theta.size)
     fed = Federation(out, ros_env(domain))
     probe = Probe(domain, "rogue")
@@ -59,7 +66,7 @@ def test_a_flood_of_attacks_leaves_the_run_bit_identical_to_a_clean_one(tmp_path
     rows = metrics_rows(out)
     assert [r["participants"] for r in rows] == [str(cfg.agents)] * cfg.iterations
     # what the rogue did: every attack in every round, replays and edited copies from round 2 on
-    assert rogue.flooded == set(range(1, cfg.iterations + 1)), rogue.flooded
+    assert rogue.flooded == set(range(1, cfg.iterations + 1)) and not rogue.unmatched, (rogue.flooded, rogue.unmatched)
     assert all(rogue.sent[a] for a in ("replay of an earlier broadcast", "replay of an earlier update",
                                        "replay with run= edited", "update in an agent's name, a real signature",
                                        "replay of this round's update", "refusal of an agent")), rogue.sent
@@ -74,6 +81,7 @@ def test_a_flood_of_attacks_leaves_the_run_bit_identical_to_a_clean_one(tmp_path
     assert all(len(line) < 400 for line in server.splitlines())
     for i in range(cfg.agents):
         agent = logs[f"agent_{i}"]
-        assert "ignored broadcast: unsigned" in agent and "ignored broadcast: forged" in agent, agent
+        # one line per category per 5 s: a broadcast's or a refusal's, whichever came first
+        assert all(re.search(f"ignored (broadcast|refusal): {c}: ", agent) for c in ("unsigned", "forged")), agent
         assert agent.count("shutting down") == 1
     assert not our_processes(out)
