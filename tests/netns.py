@@ -1,4 +1,4 @@
-"""Two network namespaces joined by a veth pair, and a partition between them (nftables).
+"""Two network namespaces joined by a veth pair, and a partition or packet loss between them (nftables).
 
 A partitioned robot is not a dead one: its process lives on with its DDS state and comes
 back. Fast DDS discovers across network namespaces here (docs: DESIGN.md section 4) and
@@ -99,7 +99,7 @@ class NetnsPair:
         tag = os.getpid() if tag is None else tag
         self.server_ns, self.agent_ns = f"{PREFIX}_srv_{tag}", f"{PREFIX}_ag_{tag}"
         self.server_if, self.agent_if = f"{PREFIX}s{tag}", f"{PREFIX}a{tag}"  # at most 15 characters
-        self.partitioned = False
+        self.filtered = False
 
     def __enter__(self) -> "NetnsPair":
         remove_stale()
@@ -129,20 +129,31 @@ class NetnsPair:
 
     def partition(self) -> None:
         """Drop every packet in and out of the agent's veth (unicast and multicast alike)."""
+        self._filter("")
+
+    def lossy(self, percent: int) -> None:
+        """Drop a random ``percent``% of the packets in and out of the agent's veth, each on its
+        own draw (nftables ``numgen random``: ``tc netem`` is not available here)."""
+        if not 0 < percent < 100:
+            raise ValueError(f"loss must be 1..99 percent, got {percent}")
+        self._filter(f"numgen random mod 100 < {percent} ")
+
+    def _filter(self, match: str) -> None:
+        """The table that drops the agent veth's packets ``match`` selects (all, if empty)."""
         rules = (f"table inet {TABLE} {{\n"
-                 f"  chain in {{ type filter hook input priority 0; iifname {self.agent_if} counter drop; }}\n"
-                 f"  chain out {{ type filter hook output priority 0; oifname {self.agent_if} counter drop; }}\n"
+                 f"  chain in {{ type filter hook input priority 0; iifname {self.agent_if} {match}counter drop; }}\n"
+                 f"  chain out {{ type filter hook output priority 0; oifname {self.agent_if} {match}counter drop; }}\n"
                  f"}}\n")
         in_ns(self.agent_ns, "nft", "-f", "-", stdin=rules)
-        self.partitioned = True
+        self.filtered = True
 
     def heal(self) -> None:
         in_ns(self.agent_ns, "nft", "delete", "table", "inet", TABLE)
-        self.partitioned = False
+        self.filtered = False
 
     def dropped(self) -> int:
-        """Packets the partition's rules have dropped so far (0 when healed)."""
-        if not self.partitioned:
+        """Packets the partition's (or the loss's) rules have dropped so far (0 when healed)."""
+        if not self.filtered:
             return 0
         out = in_ns(self.agent_ns, "nft", "list", "table", "inet", TABLE)
         return sum(int(n) for n in re.findall(r"packets (\d+)", out))
