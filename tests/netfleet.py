@@ -19,6 +19,7 @@ import signal
 import statistics
 import subprocess
 import time
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -46,12 +47,14 @@ class FleetSpec:
     round_timeout_s: float = 5.0
     env: str = "Swimmer-v4"
     seed: int = 0
+    record: bool = False  # the recorder too, and the first round waits for it (``fednpg init --record``)
 
     def init(self, out: Path) -> None:
         """``fednpg init`` the run directory, every server checkpoint kept (who took part in each round)."""
         argv = ["init", "--env", self.env, "--agents", str(self.agents), "--iterations", str(self.iterations),
                 "--steps", str(self.steps), "--hidden", self.hidden, "--seed", str(self.seed),
-                "--round-timeout", str(self.round_timeout_s), "--set", "keep_checkpoints=0", "--out", str(out)]
+                "--round-timeout", str(self.round_timeout_s), "--set", "keep_checkpoints=0", "--out", str(out),
+                *(["--record"] if self.record else [])]
         with contextlib.redirect_stdout(io.StringIO()):  # how to start the nodes by hand: not for us
             code = cli.main(argv)
         if code != 0:
@@ -68,15 +71,16 @@ class Round:
 
 
 class Fleet:
-    """The nodes of ``spec.init(out)`` across ``pair``. The far agent runs with the UDP-only
-    profile, so a partition of its veth really cuts it off. A context manager that stops
-    every node (SIGINT, then SIGKILL) and removes their /dev/shm files."""
+    """The nodes of ``spec.init(out)`` across ``pair``, with ``record`` the recorder beside the
+    server (into ``out/traffic``). The far agent runs with the UDP-only profile, so a partition
+    of its veth really cuts it off. A context manager that stops every node (SIGINT, then
+    SIGKILL; the recorder closes its bag on SIGINT) and removes their /dev/shm files."""
 
-    def __init__(self, out: Path, pair: NetnsPair, domain: int):
+    def __init__(self, out: Path, pair: NetnsPair, domain: int, record: bool = False):
         env = ros_env(domain)
         env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "SUBNET"  # across namespaces; LOCALHOST would not leave lo
         profile = udp_only_profile(out / "params" / "fastdds_udp.xml")
-        self.out, self.pair = out, pair
+        self.out, self.pair, self.record = out, pair, record
         self.near = Federation(out, env)
         self.far = Federation(out, {**env, **{var: str(profile) for var in PROFILE_VARS}})
         self.closed: list[float] = []
@@ -86,6 +90,9 @@ class Fleet:
     def __enter__(self) -> "Fleet":
         params = self.out / "params"
         try:
+            if self.record:
+                self.near.start("recorder", NETNS_EXEC, args=[self.pair.server_ns, "msgs_adapter.recorder",
+                                                              "--out", str(self.out / "traffic")])
             self.near.start("server", NETNS_EXEC, params / "server.yaml",
                             args=[self.pair.server_ns, "fednpg_server_node.node"])
             for a in self.agents:
@@ -204,6 +211,17 @@ class Outcome:
     dropped: int = 0                          # packets the partition dropped
     seen: list[tuple[float, int]] = field(default_factory=list)  # the far probe's view of the server
     rejected: int = 0                         # messages the server refused over the run
+    replay_code: int | None = None            # ``fednpg replay`` of the recording: its exit status
+    replay: str = ""                          # ... and what it printed
+
+    def lacking(self) -> list[int]:
+        """The rounds opened once the fault began that went without the agent."""
+        return [r.k for r in self.rounds if r.opened >= self.start and self.agent not in r.used]
+
+    def replay_notes(self) -> Counter:
+        """The replay's lines by kind (round, agent and other numbers taken out)."""
+        return Counter(re.sub(r"\d+", "N", line.split(": ", 1)[-1]) for line in self.replay.splitlines()
+                       if not line.startswith("replay: "))
 
     @property
     def cost(self) -> FaultCost:
@@ -242,6 +260,30 @@ def partition_run(out: Path, spec: FleetSpec, partition_s: float, before: int, a
         code = fleet.finish(spec.iterations * 2 * (spec.round_timeout_s + 10))
         return Outcome(code, spec.iterations, fleet.far_agent, fleet.rounds(), cut, healed, dropped,
                        fleet.server_seen(), fleet.rejected())
+
+
+def loss_run(out: Path, spec: FleetSpec, percent: int, before: int, rounds: int) -> Outcome:
+    """A recorded fleet whose far agent's veth drops a random ``percent``% of its packets, in and
+    out, from round ``before`` + 1 on for ``rounds`` rounds; then ``fednpg replay`` of the bag."""
+    spec = dataclasses.replace(spec, iterations=before + rounds, record=True)
+    spec.init(out)
+    with NetnsPair() as pair, Fleet(out, pair, fresh_domain(), record=True) as fleet:
+        fleet.wait_rounds(before, START_TIMEOUT_S)
+        pair.lossy(percent)
+        start = time.monotonic()
+        code = fleet.finish(spec.iterations * 3 * (spec.round_timeout_s + 10))
+        run = Outcome(code, spec.iterations, fleet.far_agent, fleet.rounds(), start, dropped=pair.dropped(),
+                      rejected=fleet.rejected())
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):  # after the with: the recorder has closed its bag
+        run.replay_code = cli.main(["replay", str(out / "traffic")])
+    run.replay = printed.getvalue()
+    return run
+
+
+def spread(xs: list[float]) -> tuple[float, float, float]:
+    """(median, 95th percentile, max) of round times."""
+    return statistics.median(xs), statistics.quantiles(xs, n=20, method="inclusive")[-1], max(xs)
 
 
 def kill_run(out: Path, spec: FleetSpec, before: int, after: int) -> Outcome:
