@@ -1,13 +1,20 @@
-"""One agent behind a network partition (its own network namespace, every packet on its veth
-dropped by nftables) for longer than Fast DDS's 20 s participant lease, then healed: the
-rounds go on at a deadline each, and the healed agent takes part again (issue #11 item 3).
+"""One agent in its own network namespace, its veth filtered by nftables (issue #11):
+
+- a partition (every packet dropped) longer than Fast DDS's 20 s participant lease, then
+  healed: the rounds go on at a deadline each, and the healed agent takes part again;
+- a soak of 100 rounds with 10% of its packets dropped at random, recorded: the server
+  finishes every round, metrics rows 1..N, and ``fednpg replay`` of the bag (xfail: see
+  ``REPLAY_LATE``).
+
 The figures are those ``scripts/bench_partition.py`` prints (docs/benchmarks.md)."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
-from rosutil import our_processes  # noqa: I001  (skips without rclpy)
-from netfleet import FleetSpec, partition_run
+from rosutil import metrics_rows, our_processes  # noqa: I001  (skips without rclpy)
+from netfleet import FleetSpec, Outcome, loss_run, partition_run, spread
 from netns import unavailable
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow,
@@ -42,3 +49,44 @@ def test_a_partitioned_agent_costs_a_deadline_per_round_and_rejoins_after_the_he
     # (b) back in one of the first two rounds opened once discovery has found the server again
     assert back is not None, f"the far side never saw the server again after the heal: {run.seen}"
     assert run.rejoined_in() in (1, 2), (cost, back - run.end)
+
+
+LOSS_PERCENT = 10
+LOSS_ROUNDS = 100
+PHASES = 3             # update, curvature, gains: a deadline each at most
+REPLAY_LATE = ("the recorder logs some of the lossy agent's messages 1.5-3 s late (Fast DDS repairs a lost "
+               "datagram at its writer's next heartbeat, 3 s by default, and holds back every later sample of "
+               "that writer until then), and fednpg replay takes a round's messages only until the log is two "
+               "rounds (here under a second) on: messages the server used, all in the bag, replay as missing")
+
+
+@pytest.fixture(scope="module")
+def lossy(tmp_path_factory) -> tuple[Path, Outcome]:
+    """One soak for the tests below: N = 3, T = 512, 3 rounds clean, then 100 under the loss."""
+    out = tmp_path_factory.mktemp("loss") / "fleet"
+    spec = FleetSpec(agents=3, steps=512, hidden="16,16", round_timeout_s=TIMEOUT_S)
+    return out, loss_run(out, spec, LOSS_PERCENT, BEFORE, LOSS_ROUNDS)
+
+
+def test_an_agent_behind_packet_loss_costs_some_rounds_but_every_round_closes(lossy):
+    out, run = lossy
+    log = (out / "logs" / "server.log").read_text()
+    assert run.code == 0, log[-2000:]
+    assert [int(r["round"]) for r in metrics_rows(out)] == list(range(1, run.iterations + 1))
+    assert not our_processes(out)
+    during, lacking = run.cost.during, run.lacking()
+    median, p95, top = spread(during)
+    print(f"\n{LOSS_PERCENT}% loss on agent {run.agent}: {run.dropped} packets dropped; rounds under it: median "
+          f"{median:.2f} s, p95 {p95:.2f} s, max {top:.2f} s; {len(lacking)} of {len(during)} without it {lacking}; "
+          f"{run.rejected} replies refused as late")
+    assert run.dropped > 0 and len(during) >= LOSS_ROUNDS - 1
+    assert top <= PHASES * TIMEOUT_S + run.cost.normal_s + SLACK_S  # a deadline per phase at most: no stall
+    assert len(lacking) < len(during) / 4  # reliable delivery repairs most losses within the deadline
+
+
+@pytest.mark.xfail(strict=True, reason=REPLAY_LATE)
+def test_the_lossy_run_replays_from_its_recording(lossy):
+    run = lossy[1]
+    print(f"\nfednpg replay: exit {run.replay_code}; " + "; ".join(f"{n} x {line}" for line, n in
+                                                                run.replay_notes().most_common()))
+    assert run.replay_code == 0, run.replay[-3000:]
