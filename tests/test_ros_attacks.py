@@ -35,7 +35,9 @@ from fednpg_server_node import checkpoint  # noqa: E402
 CFG = {"env": "Swimmer-v4", "agents": 2, "iterations": 4, "steps": 300, "hidden": [16, 16], "seed": 5,
        "keep_checkpoints": 0}
 REFUSED = {"malformed", "too large", "unsigned", "forged", "stale"}  # each must be counted
-LATE_COPIES = {"duplicate", "wrong phase"}  # a replay of this round's update: which one depends on timing
+# a replay of this round's update once its phase is over, or a second copy; which one (if any: an
+# identical copy within the phase may be taken as the same message) depends on timing
+LATE_COPIES = {"duplicate", "wrong phase"}
 
 
 def test_a_flood_of_attacks_leaves_the_run_bit_identical_to_a_clean_one(tmp_path):
@@ -73,7 +75,6 @@ def test_a_flood_of_attacks_leaves_the_run_bit_identical_to_a_clean_one(tmp_path
     assert rogue.own_subscribers == 0  # no hijacked slot: the server never read the rogue's topic
     rejected = dict(checkpoint.load(checkpoint.path_for(out / "checkpoints", cfg.iterations))[0].rejected)
     assert all(rejected.get(c) for c in REFUSED) and set(rejected) <= REFUSED | LATE_COPIES, rejected
-    assert sum(rejected.get(c, 0) for c in LATE_COPIES), rejected
     assert int(rows[-1]["rejected"]) == sum(rejected.values())
     server = logs["server"]
     assert "rejected: forged: registration claims to be from agent_0, signed by no key of this fleet" in server
