@@ -31,7 +31,7 @@ from rosutil import Probe
 
 ROGUE_TOPIC = "/rogue/fednpg/agent_0/update"  # where a hijacked registration would point the server
 OTHER_RUN = "0123456789abcdef"
-OVERSIZE = 60                                 # rows x this: past the server's size cap, well formed
+OVERSIZE = 60                                 # rows this many d wide: past the server's size cap, well formed
 
 
 def _label(m: Float64MultiArray, edit: Callable[[str], str]) -> Float64MultiArray:
@@ -255,7 +255,8 @@ class Rogue:
             self.send(f"done=1, {how}", qos.GLOBAL_TOPIC, env)
 
     def _forged_updates(self, g: Envelope, agent: int, topic: str) -> None:
-        """An update of this round in ``agent``'s name on ``topic``, 1e6 x the honest size."""
+        """An update of this round in ``agent``'s name on ``topic``, entries of 1e3 (an honest
+        y_i's stay under 1 here)."""
         big = np.full(self.d, 1e3)
         fake = make("update", g.algo, g.round, [big, big], agent=agent, eps=0, steps=300)
         self.send("update in an agent's name, unsigned", topic, fake)
