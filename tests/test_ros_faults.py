@@ -174,7 +174,8 @@ def test_a_wrong_size_agent_is_told_and_exits_and_a_forged_refusal_stops_nobody(
         def settled():
             probe.executor.spin_once(timeout_sec=0.1)
             log = (out / "logs" / "agent_1.log").read_text()
-            return fed.procs["agent_0"].poll() is not None and log.count("ignored refusal") >= 2
+            registered = "agent 1 registered" in (out / "logs" / "server.log").read_text()
+            return fed.procs["agent_0"].poll() is not None and log.count("ignored refusal") >= 2 and registered
         wait_for(settled, 60, "agent 0 to exit and agent 1 to ignore the rogue's refusals", step=0)
         assert fed.procs["agent_1"].poll() is None and fed.procs["server"].poll() is None
     finally:

@@ -46,9 +46,11 @@ def test_a_partitioned_agent_costs_a_deadline_per_round_and_rejoins_after_the_he
     assert all(r.took_s <= TIMEOUT_S + cost.normal_s + SLACK_S for r in cut_off), [r.took_s for r in cut_off]
     # the round under way at the cut: a deadline in each phase the agent had been asked in (update, curvature)
     assert all(s <= 2 * TIMEOUT_S + cost.normal_s + SLACK_S for s in cost.spanning), cost.spanning
-    # (b) back in one of the first two rounds opened once discovery has found the server again
+    # (b) back within the first two rounds to close after the heal: the server re-sends the open
+    # phase's broadcast when the agent's node matches again, so it may join before the probe
+    # (a node of its own) has seen the server again
     assert back is not None, f"the far side never saw the server again after the heal: {run.seen}"
-    assert run.rejoined_in() in (1, 2), (cost, back - run.end)
+    assert cost.rejoin_rounds is not None and cost.rejoin_rounds <= 2, (cost, back - run.end)
 
 
 LOSS_PERCENT = 10
