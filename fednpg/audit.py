@@ -13,7 +13,8 @@ Design choices a user may want to know:
   step length in a trial (a gain and a KL), plus, with observation normalisation, the
   batch's observation moments: as many floats as the round's global carries (``stats=``).
 - A log is a rosbag2 bag directory (``traffic/``), a run directory, or a bare .mcap; a bag
-  of several files is read as one. A file cut short by a killed recorder is audited up to its last complete chunk and flagged "truncated".
+  of several files is read as one. A file cut short by a killed recorder is audited up to its
+  last complete chunk and flagged "truncated".
 - Every other topic (register, status, metrics, /diagnostics, /fednpg/telemetry/*) is reported
   as control traffic, apart, by its last name (telemetry as one).
 - With the fleet's public keys (``keys/`` of the log's run, or ``--keys``) every vector message's

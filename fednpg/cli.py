@@ -12,6 +12,7 @@ import yaml
 
 from fednpg_agent_node.state_io import StateError
 from fednpg_server_node.checkpoint import CheckpointError
+from fednpg_server_node.live import DEFAULT_PORT
 from msgs_adapter.checks import ConfigError, positive
 from msgs_adapter.envelope import EnvelopeError
 from msgs_adapter.mcap_io import LogError
@@ -52,8 +53,8 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
                    help="any other setting (see config.yaml of a run), repeatable")
     p.add_argument("--out", required=True, help="run directory to create")
     p.add_argument("--quiet", action="store_true", help="no per-round progress lines")
-    p.add_argument("--live", type=int, nargs="?", const=8765, default=0, metavar="PORT",
-                   help="serve the training live to Foxglove on ws://HOST:PORT (default port 8765)")
+    p.add_argument("--live", type=int, nargs="?", const=DEFAULT_PORT, default=0, metavar="PORT",
+                   help=f"serve the training live to Foxglove on ws://HOST:PORT (default port {DEFAULT_PORT})")
     p.add_argument("--live-host", default="127.0.0.1",
                    help="address the live view binds to (default 127.0.0.1: it has no authentication)")
 

@@ -23,6 +23,7 @@ import yaml
 
 from fednpg_agent_node.initial import write_initial_checkpoint
 from fednpg_server_node import checkpoint
+from fednpg_server_node.live import check_port
 from fednpg_server_node.run_log import Progress, complete_rows
 from msgs_adapter.checks import ConfigError
 from msgs_adapter.dds_env import apply_large_message_profile
@@ -62,17 +63,18 @@ def write_params(path: Path, params: dict) -> Path:
 
 
 def node_params(cfg: RunConfig, out: Path, opts: LaunchOptions) -> tuple[dict, list[dict]]:
+    rid = run_id(out)
     server = {k: getattr(cfg.server, k) for k in sorted(SERVER_KEYS)}
     server.update(algo=cfg.algo, seed=cfg.seed, run_dir=str(out.resolve()), iterations=cfg.iterations,
                   agents=list(range(cfg.agents)), keep_checkpoints=cfg.keep_checkpoints,
                   round_timeout_s=float(opts.round_timeout_s), start_timeout_s=float(opts.start_timeout_s),
                   extra_subscribers=int(opts.record), keys_dir=str(node_keys(out, SERVER)),
-                  live_port=int(opts.live_port), live_host=opts.live_host, run_id=run_id(out))
+                  live_port=int(opts.live_port), live_host=opts.live_host, run_id=rid)
     # no 'checkpoint': the server takes the newest in run_dir/checkpoints, so a restart (by hand
     # from params/server.yaml, or fednpg run --resume) continues instead of starting at round 0
     agent = {k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(cfg.agent).items()}
     agents = [{**agent, "agent_id": i, "seed": cfg.seed, "keys_dir": str(node_keys(out, principal(i))),
-               "run_id": run_id(out),
+               "run_id": rid,
                "state_dir": str(out.resolve() / "agents"), "extra_subscribers": int(opts.record)}
               for i in range(cfg.agents)]
     return server, agents
@@ -211,8 +213,7 @@ def run(cfg: RunConfig, out: str | Path, opts: LaunchOptions | None = None, prog
     if opts.domain_id is not None and not 0 <= opts.domain_id <= MAX_DOMAIN_ID:
         raise ConfigError(f"--domain-id must be in 0..{MAX_DOMAIN_ID} (DDS derives UDP ports from it; "
                           f"0-101 is safe on Linux), got {opts.domain_id}")
-    if not 0 <= opts.live_port <= 65535:
-        raise ConfigError(f"live view port must be in 0..65535, got {opts.live_port}")
+    check_port(opts.live_port)  # here, before the nodes: the server node would fail only once started
     if not resume:
         prepare(cfg, out)
     env = {**ros_env(opts.domain_id), **opts.extra_env}

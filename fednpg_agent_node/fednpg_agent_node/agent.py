@@ -121,8 +121,8 @@ class FedAgent:
             raise EnvelopeError(f"global of round {msg.round}, but this agent has taken round {self.heard}'s "
                                 f"(an old or replayed broadcast)")
         reply = self._reply(msg)
-        self.changed = reply is not None or msg.kind == "global" or (msg.kind == "dual" and self._held is None
-                                                                    and msg.extra.get("to") == str(self.id))
+        self.changed = (reply is not None or msg.kind == "global"
+                        or (msg.kind == "dual" and msg.extra.get("to") == str(self.id)))  # taken over
         if msg.kind == "global":
             self._replies, self.heard = {}, msg.round
         self._replies[key] = reply

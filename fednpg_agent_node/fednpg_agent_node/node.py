@@ -137,6 +137,11 @@ class AgentNode(Node):
         recent = time.monotonic() - self.ignored_at < WARN_S
         return (WARN if recent else OK), what + (f"; {self.ignored} broadcast(s) refused so far" if recent else ""), values
 
+    def _ignore(self, category: str, reason: str) -> None:
+        """A refused broadcast: counted for the health report, logged at a limited rate."""
+        self.ignored, self.ignored_at = self.ignored + 1, time.monotonic()
+        self.throttled.say(category, f"ignored broadcast: {reason}")
+
     @guarded
     def _on_status(self, msg: String) -> None:
         reason, ignored = refusal(msg.data, self.agent.id, self.nonce, self.verifier)
@@ -154,8 +159,7 @@ class AgentNode(Node):
             env = from_msg(msg)
             forged = self.verifier.check(env) if self.verifier else None
             if forged:  # before anything is acted on: a forged done=1 once stopped every agent
-                self.ignored, self.ignored_at = self.ignored + 1, time.monotonic()
-                self.throttled.say(forged.split(":")[0], f"ignored broadcast: {forged}")
+                self._ignore(forged.split(":")[0], forged)
                 return
             if env.extra.get("done") == "1" and env.round > self.agent.heard:  # an old done is a replay
                 self.get_logger().info(f"server finished after round {env.round - 1}: shutting down")
@@ -165,8 +169,7 @@ class AgentNode(Node):
                 self._restore(env.round)
             reply = self.agent.handle(env)
         except EnvelopeError as err:
-            self.ignored, self.ignored_at = self.ignored + 1, time.monotonic()
-            self.throttled.say("ignored", f"ignored broadcast: {err}")
+            self._ignore("ignored", str(err))
             return
         if reply is not None:
             if self.answered is None:

@@ -42,6 +42,11 @@ AGENTS_SCHEMA = _schema({"round": {"type": "integer"}, "agents": {"type": "array
     "agent": {"type": "integer"}, "uplink_bytes": {"type": "integer"}, "state": {"type": "string"}})}})
 
 
+def check_port(port: int) -> None:
+    if not 0 <= port <= 65535:
+        raise ConfigError(f"live view port must be in 0..65535, got {port}")
+
+
 class LiveView:
     """A Foxglove websocket server that shows each round as it closes."""
 
@@ -50,13 +55,13 @@ class LiveView:
             import foxglove
         except ImportError:
             raise ConfigError("the live view needs foxglove-sdk: pip install foxglove-sdk") from None
-        if not 0 <= port <= 65535:
-            raise ConfigError(f"live view port must be in 0..65535, got {port}")
+        check_port(port)
         self._context = foxglove.Context()
         try:
             self._server = foxglove.start_server(name=name, host=host, port=port, context=self._context)
         except Exception as err:  # noqa: BLE001 - the SDK raises its own error for a taken port
             raise ConfigError(f"cannot serve the live view on {host}:{port}: {err}") from None
+
         def channel(topic: str, name: str, schema: dict) -> foxglove.Channel:
             return foxglove.Channel(topic, schema=foxglove.Schema(name=name, encoding="jsonschema",
                                                                   data=json.dumps(schema).encode()),

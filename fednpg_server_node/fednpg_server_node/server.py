@@ -159,10 +159,9 @@ class FedServer:
         the reason (counted) why not. Only for the open round: the state is the one its
         broadcast left."""
         who = f"agent {msg.agent} round {msg.round} kind={msg.kind}"
-        if msg.agent not in self.agent_ids:
-            return self.reject("unknown agent", f"unknown agent: {who} is not in {self.agent_ids}")
-        if not self.round_open or msg.round != self.current_round:
-            return self.reject("stale", f"stale: {who}, server is at round {self.current_round}")
+        reason = self._addressed(msg, who)
+        if reason is not None:
+            return self.reject(reason.split(":")[0], reason)
         last = self._duals.get(msg.agent)
         if last is not None and time.monotonic() - last < RESYNC_INTERVAL_S:  # a replayed request must not flood
             return self.reject("duplicate", f"duplicate: {who}: answered {time.monotonic() - last:.1f} s ago")
@@ -249,14 +248,21 @@ class FedServer:
             return f"wrong rho: agent {agent} has rho={rho:g}, the server rho={self.cfg.rho:g} (set both the same)"
         return None
 
-    def _check(self, msg: Envelope) -> str | None:
-        who = f"agent {msg.agent} round {msg.round} kind={msg.kind}"
+    def _addressed(self, msg: Envelope, who: str) -> str | None:
+        """Why a message is not for this federation's open round (any kind an agent sends)."""
         if msg.agent not in self.agent_ids:
             return f"unknown agent: {who} is not in {self.agent_ids}"
         if msg.algo != self.cfg.algo:
             return f"wrong algo: {who} algo={msg.algo}, server runs {self.cfg.algo}"
         if not self.round_open or msg.round != self.current_round:
             return f"stale: {who}, server is at round {self.current_round}"
+        return None
+
+    def _check(self, msg: Envelope) -> str | None:
+        who = f"agent {msg.agent} round {msg.round} kind={msg.kind}"
+        reason = self._addressed(msg, who)
+        if reason is not None:
+            return reason
         if msg.agent not in self._phase_agents():
             return f"not selected: {who} was not asked this round"
         if msg.kind != self.expect_kind or (self.expect_it is not None and msg.extra.get("it") != self.expect_it):
