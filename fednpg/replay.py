@@ -28,7 +28,9 @@ Design choices a user may want to know:
   after round 1 is checked from the round by which every agent has been heard.
 - Late replies: the next round's (signed) global names in ``used=`` the agents whose first
   replies formed the round, so a reply the recorder logged after the server's deadline is a
-  note, not the false divergence it used to be (10% packet loss made one).
+  note, not the false divergence it used to be (10% packet loss made one). And a round is
+  replayed only once the log is ``LATE_S`` of log time past its end, so the recorder's own
+  copies that DDS delivered late (10% loss delayed some by 8.9 s) are still counted in it.
 - The line search is replayed too: its probe (y) and trial (the step lengths) broadcasts
   are recomputed from the logged replies, and the accepted step shows in the next
   broadcast's theta, so a server that accepted or rejected a step against the agents'
@@ -62,6 +64,12 @@ from msgs_adapter.signing import Verifier
 
 from .config import from_saved
 from .runs import load_verifier
+
+# How long after a round's end (the next global, in log time) its messages may still reach
+# the recorder. Fast DDS repairs a lost datagram at the writer's next heartbeat (3 s by
+# default) and holds back that writer's later samples until then: under 10% packet loss the
+# recorder's copies came up to 8.9 s late, while the server had them in time.
+LATE_S = 30.0
 
 
 @dataclass
@@ -322,23 +330,27 @@ def _decode(raw: bytes) -> Envelope:
 
 
 def replay(log: str | Path, cfg: ServerConfig, agent_ids: list[int], atol: float = 1e-9,
-           verifier: Verifier | None = None) -> Report:
-    """Replay a (possibly split) log; rounds are handled once the log has moved two rounds on,
-    so memory holds about three rounds of messages, whatever the run's length. With a
-    ``verifier`` every message's signature is checked first: one that fails is named with its
-    real signer (if it is one of the fleet's keys) and left out, as the nodes left it out."""
+           verifier: Verifier | None = None, late_s: float = LATE_S) -> Report:
+    """Replay a (possibly split) log; a round is handled once the log has moved two rounds on
+    and ``late_s`` seconds of log time past the global that ended it, so memory holds the
+    messages of about that long, whatever the run's length. With a ``verifier`` every
+    message's signature is checked first: one that fails is named with its real signer (if it
+    is one of the fleet's keys) and left out, as the nodes left it out."""
     rp = Replayer(cfg, agent_ids, atol)
     pending_b: dict[int, list[Envelope]] = defaultdict(list)
     pending_u: dict[int, list[Upd]] = defaultdict(list)
+    opened: dict[int, int] = {}  # log time (ns) of each pending round's first global
     done_upto = 0
     truncated: list[str] = []
     seen_fednpg = False
 
-    def flush(upto: int) -> None:
+    def flush(upto: int, now: int | None = None) -> None:
         nonlocal done_upto
         for k in sorted(set(pending_b) | set(pending_u)):
-            if k > upto:
+            ended = opened.get(k + 1)  # the next round's global closed this one
+            if k > upto or (now is not None and ended is not None and now - ended < late_s * 1e9):
                 break
+            opened.pop(k, None)
             after = next((b for b in pending_b.get(k + 1, []) if b.kind == "global"), None)
             rp.replay_round(k, pending_b.pop(k, []), pending_u.pop(k, []), after)
             rp.report.rounds += rp.closed == k
@@ -372,7 +384,8 @@ def replay(log: str | Path, cfg: ServerConfig, agent_ids: list[int], atol: float
         elif env is not None:
             pending_b[k].append(env)
             if kind == "global":
-                flush(k - 2)
+                opened.setdefault(k, rec.log_time)
+                flush(k - 2, rec.log_time)
         else:
             rp.problem(Problem(k, "injected", f"malformed {kind} broadcast: {error}"))
     if not seen_fednpg:

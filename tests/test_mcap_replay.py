@@ -343,3 +343,29 @@ def test_a_first_reply_logged_after_the_deadline_is_a_note_not_a_divergence(tmp_
     report = run_replay(tamper(tmp_path, log, edit))
     assert report.passed, summary(report)
     assert any(p.agent == 1 and p.round == 2 and "does not name it in used=" in p.detail for p in report.problems)
+
+
+def _logged_late(msgs: list[tuple], rnd: int, agent: int, after_round: int) -> list[tuple]:
+    """``agent``'s reply of ``rnd`` moved to just after the global of ``after_round``, as the
+    recorder got it under packet loss while the server had it in time; the log times are made
+    a second apart (a round takes about 9 s here)."""
+    i = updates(msgs, rnd=rnd, agent=agent)[0]
+    moved = msgs.pop(i)
+    j = next(j for j, x in enumerate(msgs) if label_of(x[-1]).get("kind") == "global"
+             and label_of(x[-1])["round"] == str(after_round))
+    msgs = msgs[:j + 1] + [moved] + msgs[j + 1:]
+    return [(topic, typ, n * 10**9, n * 10**9 - 10, data) for n, (topic, typ, _lt, _pt, data) in enumerate(msgs, 1)]
+
+
+def test_a_reply_the_recorder_logged_rounds_late_is_still_replayed_within_the_window(tmp_path):
+    """Under 10% loss the recorder's copy of a reply the server used came up to 8.9 s late,
+    rounds after (issue #11): within LATE_S of log time it still counts; past it, it is named."""
+    log = synthetic_run(tmp_path / "r", "admm", rounds=6, d=D)
+    late = tamper(tmp_path, log, lambda m: _logged_late(m, 2, 1, after_round=4))
+    cfg, agents = load_server_config(late, None)
+    report = replay(late, cfg, agents)
+    assert report.passed and report.rounds == 6, summary(report)
+    assert not [p for p in report.problems if p.what != "note" or "late" in p.detail], summary(report)
+    short = replay(late, cfg, agents, late_s=5.0)  # the same log with a window shorter than the delay
+    assert not short.passed and (short.first_divergence().round, short.first_divergence().agent) == (2, 1), \
+        summary(short)
