@@ -34,7 +34,7 @@ from fednpg_server_node import checkpoint  # noqa: E402
 
 CFG = {"env": "Swimmer-v4", "agents": 2, "iterations": 4, "steps": 300, "hidden": [16, 16], "seed": 5,
        "keep_checkpoints": 0}
-REFUSED = {"malformed", "too large", "unsigned", "forged", "stale"}  # each must be counted
+REFUSED = {"malformed", "too large", "unsigned", "forged", "stale", "unknown agent"}  # each must be counted
 # a replay of this round's update once its phase is over, or a second copy; which one (if any: an
 # identical copy within the phase may be taken as the same message) depends on timing
 LATE_COPIES = {"duplicate", "wrong phase"}

@@ -195,3 +195,61 @@ def test_a_wrong_size_agent_is_told_and_exits_and_a_forged_refusal_stops_nobody(
     agent_log = (out / "logs" / "agent_1.log").read_text()
     assert "ignored refusal: unsigned: refusal claims to be from server" in agent_log
     assert "ignored refusal: forged: refusal claims to be from server, signed by no key" in agent_log
+
+
+def test_a_first_launchs_done_and_registrations_replayed_steer_no_agent_of_the_extended_run(tmp_path):
+    """A finished 1-round run is extended to 3 rounds (as ``fednpg run --resume --iterations 3``)
+    under the same run id and keys, so its round numbers repeat the first launch's. A rogue
+    replays, unchanged, the first launch's recorded globals (round 1's, which would choose a
+    restore point, and the done=1, which would stop the agents) to the new agents before their
+    server is up, then those and every recorded registration (which would take each agent's
+    slot back from its running process) for the whole run. None is obeyed; the run finishes,
+    equal to the uninterrupted simulator bit for bit."""
+    from fednpg import cli
+    from fednpg.launch import write_param_files
+    from fednpg.simulate import simulate
+    from msgs_adapter.mcap_io import read_log
+    from rosutil import assert_same_run, our_processes
+
+    settings = {"env": "Swimmer-v4", "agents": 2, "steps": 300, "seed": 3, "keep_checkpoints": 0}
+    out = tmp_path / "run"
+    assert cli.main(["run", "--iterations", "1", "--record", "--agents", "2", "--steps", "300", "--seed", "3",
+                     "--set", "keep_checkpoints=0", "--out", str(out), "--quiet", "--domain-id",
+                     str(fresh_domain())]) == 0
+    first = [(r.topic, r.data) for r in read_log(out / "traffic") if r.topic in (qos.GLOBAL_TOPIC, qos.REGISTER_TOPIC)]
+    assert any(b"done=1" in data for _t, data in first)
+    domain = fresh_domain()
+    server_p, agents_p = node_params(from_dict({**settings, "iterations": 3}), out, LaunchOptions())
+    server_file, agent_files = write_param_files(out, server_p, agents_p)
+    fed = Federation(out, ros_env(domain))
+    probe = Probe(domain, "rogue")
+    pubs = {qos.GLOBAL_TOPIC: probe.node.create_publisher(Float64MultiArray, qos.GLOBAL_TOPIC, qos.large_vectors()),
+            qos.REGISTER_TOPIC: probe.node.create_publisher(String, qos.REGISTER_TOPIC, qos.registration())}
+    logs = lambda: {p.stem: p.read_text() for p in (out / "logs").iterdir()}  # noqa: E731
+
+    def replaying(until) -> bool:
+        for topic, data in first:
+            pubs[topic].publish(data)  # serialized, byte for byte as recorded
+        return until()
+    try:
+        for path in agent_files:
+            fed.start(path.stem, "fednpg_agent_node.node", path)
+        wait_for(lambda: replaying(lambda: all("unacknowledged: kind=global round=" in logs()[f"agent_{i}"]
+                                               for i in range(2))), 60, "the agents to refuse the replays")
+        assert fed.alive() == ["agent_0", "agent_1"]  # the first launch's done=1 stopped neither
+        fed.start("server", "fednpg_server_node.node", server_file)
+        wait_for(lambda: replaying(lambda: not fed.alive()), 120, "the extended run to finish")
+    finally:
+        fed.stop()
+        fed.clean_shm()
+        probe.close()
+    assert {name: p.returncode for name, p in fed.procs.items()} == dict.fromkeys(fed.procs, 0)
+    assert not our_processes(out)
+    simulate(from_dict({**settings, "iterations": 3}), tmp_path / "sim", progress=False)
+    assert_same_run(out, tmp_path / "sim", 3, ignore=("wall_time_s", "rejected"))
+    text = logs()
+    for i in range(2):
+        assert text[f"agent_{i}"].count("shutting down") == 2  # the first launch's, and the extended run's real done
+        assert "server finished after round 3" in text[f"agent_{i}"]
+    assert "rejected: stale: registration of agent" in text["server"], text["server"]
+    assert "Traceback" not in "".join(text.values())

@@ -3,8 +3,8 @@
 - a partition (every packet dropped) longer than Fast DDS's 20 s participant lease, then
   healed: the rounds go on at a deadline each, and the healed agent takes part again;
 - a soak of 100 rounds with 10% of its packets dropped at random, recorded: the server
-  finishes every round, metrics rows 1..N, and ``fednpg replay`` of the bag (xfail: see
-  ``REPLAY_LATE``).
+  finishes every round, metrics rows 1..N, and ``fednpg replay`` of the bag passes (the
+  recorder's copies of that agent's messages come seconds late: replay waits for them).
 
 The figures are those ``scripts/bench_partition.py`` prints (docs/benchmarks.md)."""
 from __future__ import annotations
@@ -56,10 +56,6 @@ def test_a_partitioned_agent_costs_a_deadline_per_round_and_rejoins_after_the_he
 LOSS_PERCENT = 10
 LOSS_ROUNDS = 100
 PHASES = 3             # update, curvature, gains: a deadline each at most
-REPLAY_LATE = ("the recorder logs some of the lossy agent's messages 1.5-3 s late (Fast DDS repairs a lost "
-               "datagram at its writer's next heartbeat, 3 s by default, and holds back every later sample of "
-               "that writer until then), and fednpg replay takes a round's messages only until the log is two "
-               "rounds (here under a second) on: messages the server used, all in the bag, replay as missing")
 
 
 @pytest.fixture(scope="module")
@@ -86,8 +82,10 @@ def test_an_agent_behind_packet_loss_costs_some_rounds_but_every_round_closes(lo
     assert len(lacking) < len(during) / 4  # reliable delivery repairs most losses within the deadline
 
 
-@pytest.mark.xfail(strict=True, reason=REPLAY_LATE)
 def test_the_lossy_run_replays_from_its_recording(lossy):
+    """Fast DDS repairs a lost datagram at the writer's next heartbeat (3 s by default), so the
+    recorder's copies came up to 8.9 s late, rounds after the server used them: replay once
+    called them missing and failed. It now waits ``LATE_S`` of log time past a round's end."""
     run = lossy[1]
     print(f"\nfednpg replay: exit {run.replay_code}; " + "; ".join(f"{n} x {line}" for line, n in
                                                                 run.replay_notes().most_common()))

@@ -6,7 +6,9 @@ Named after its agent id, so agents side by side in one namespace do not share a
 It registers with the server (agent id, d, and the resolved name of its update topic,
 so it may live under a robot namespace), answers every broadcast on the global topic
 with the core's local step, and publishes timings and returns on its metrics topic. If the
-server refuses its registration (a signed status naming it), it exits with the reason.
+server refuses its registration (a signed status naming it), it exits with the reason. It
+acts only on broadcasts that name this process's registration (``msgs_adapter.registration``),
+so nothing signed before it started, such as a first launch's ``done=1``, can steer it.
 """
 from __future__ import annotations
 
@@ -31,6 +33,7 @@ from msgs_adapter.envelope import EnvelopeError  # noqa: E402
 from msgs_adapter.checks import ParamDoc  # noqa: E402
 from msgs_adapter.node_main import SHARED_PARAMS, guarded, keys, run_node  # noqa: E402
 from msgs_adapter.params import declare, peek, refuse_changes  # noqa: E402
+from msgs_adapter.registration import answers  # noqa: E402
 from msgs_adapter.signing import SERVER, principal  # noqa: E402
 from msgs_adapter.status import refusal  # noqa: E402
 from msgs_adapter.telemetry import OK, WARN, Telemetry  # noqa: E402
@@ -81,11 +84,12 @@ class AgentNode(Node):
         self.register = self.create_publisher(String, qos.REGISTER_TOPIC, qos.registration())
         self.create_subscription(Float64MultiArray, p["global_topic"],
                                  self._on_global, qos.large_vectors())
-        self.nonce = secrets.token_hex(8)  # a refusal must answer this registration, not an older one
+        # a refusal, and every broadcast it acts on, must answer this registration, not an older one
+        self.nonce = secrets.token_hex(8)
         self.create_subscription(String, qos.STATUS_TOPIC, self._on_status, qos.registration())
         info = {"agent": agent_id, "d": self.agent.d, "update_topic": self.pub.topic_name,
                 "metrics_topic": self.metrics.topic_name, "node": self.get_fully_qualified_name(),
-                "nonce": self.nonce, "algo": self.agent.cfg.algo, "rho": self.agent.cfg.rho}
+                "nonce": self.nonce, "t": time.time(), "algo": self.agent.cfg.algo, "rho": self.agent.cfg.rho}
         self.register.publish(String(data=json.dumps(self.signer.sign_fields(info) if self.signer else info)))
         self.done, self.failure = False, None
         self.answered: tuple[int, str] | None = None  # (round, kind) of the last reply
@@ -160,6 +164,11 @@ class AgentNode(Node):
             forged = self.verifier.check(env) if self.verifier else None
             if forged:  # before anything is acted on: a forged done=1 once stopped every agent
                 self._ignore(forged.split(":")[0], forged)
+                return
+            if not answers(env, self.agent.id, self.nonce):  # signed before this process started: a replay
+                self._ignore("unacknowledged", f"unacknowledged: kind={env.kind} round={env.round} does not name "
+                                               f"this agent's registration (the server has not heard it yet, or a "
+                                               f"replay from before this agent started)")
                 return
             if env.extra.get("done") == "1" and env.round > self.agent.heard:  # an old done is a replay
                 self.get_logger().info(f"server finished after round {env.round - 1}: shutting down")

@@ -25,7 +25,7 @@ from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.validate_full_topic_name import validate_full_topic_name  # noqa: E402
 from std_msgs.msg import Float64MultiArray, String  # noqa: E402
 
-from msgs_adapter import qos  # noqa: E402
+from msgs_adapter import qos, registration  # noqa: E402
 from msgs_adapter.checks import ConfigError, ParamDoc, positive  # noqa: E402
 from msgs_adapter.codec import from_cdr, to_msg  # noqa: E402
 from msgs_adapter.envelope import EnvelopeError  # noqa: E402
@@ -90,8 +90,8 @@ class ServerNode(Node):
         self.pub = self.create_publisher(Float64MultiArray, p["global_topic"], qos.large_vectors())
         self.status = self.create_publisher(String, qos.STATUS_TOPIC, qos.registration())
         self.create_subscription(String, qos.REGISTER_TOPIC, self._on_register, qos.registration())
-        self.registered: dict[int, str] = {}
-        self.agent_nodes: dict[int, str] = {}  # fully qualified node name, when the agent gave it
+        self.registry = registration.Registry()  # the newest registration of each agent
+        self.update_topics: set[str] = set()     # subscribed to
         self.deadline = 0.0
         self.t_start = time.monotonic()
         self.opened = False      # a round was opened by this process: later ones wait for nobody
@@ -120,31 +120,42 @@ class ServerNode(Node):
     def _on_register(self, msg: String) -> None:
         try:
             info = json.loads(msg.data)
-            agent, topic, d = int(info["agent"]), str(info["update_topic"]), int(info["d"])
-            algo = str(info["algo"]) if "algo" in info else None
-            rho = float(info["rho"]) if "rho" in info else None
-            validate_full_topic_name(topic)
-        except (ValueError, KeyError, TypeError, AttributeError, OverflowError, InvalidTopicNameException) as err:
+            reg = registration.parse(info)
+            validate_full_topic_name(reg.update_topic)
+        except (ValueError, InvalidTopicNameException) as err:
             reason = str(err).splitlines()[0] if str(err) else type(err).__name__
             self.server.reject("malformed", f"malformed: registration {msg.data[:80]!r}: {reason}")
             return
-        forged = self.verifier.check_registration(info) if self.verifier else None
+        unknown = reg.agent not in self.server.agent_ids  # no key of this fleet can sign it: told all the same
+        forged = self.verifier.check_registration(info) if self.verifier and not unknown else None
         if forged:  # a rogue registering first used to hijack the agent's slot
             self.server.reject(forged.split(":")[0], forged)
             return
-        refused = self.server.refuses(agent, d, algo, rho)
+        refused = self.server.refuses(reg.agent, reg.d, reg.algo, reg.rho)
         if refused:  # signed and bound to its registration's nonce: the agent exits on it (a robot
             # restarted with another params file too, not only at its first registration)
             self.server.reject(refused.split(":")[0], f"registration refused, agent told: {refused}")
-            self._publish_status({"agent": agent, "nonce": info.get("nonce"), "reason": refused})
+            self._publish_status({"agent": reg.agent, "nonce": reg.nonce, "reason": refused})
             return
-        if agent in self.registered:
+        held = self.registry.by_agent.get(reg.agent)
+        fresh = self.registry.offer(reg)
+        if fresh == "same":
             return
-        self.registered[agent] = topic
-        self.agent_nodes[agent] = str(info.get("node", ""))
-        self.create_subscription(Float64MultiArray, topic, functools.partial(self._on_update, topic=topic),
-                                 qos.large_vectors(), raw=True)  # raw: the size cap comes before decoding
-        self.get_logger().info(f"agent {agent} registered ({topic}); {len(self.registered)}/{len(self.server.agent_ids)}")
+        if fresh == "older":
+            self.server.reject("stale", f"stale: registration of agent {reg.agent} made at t={reg.t:.3f}, before "
+                                        f"the one held (t={held.t:.3f}): a replay, or the robot's clock went back")
+            return
+        if reg.update_topic not in self.update_topics:
+            self.update_topics.add(reg.update_topic)
+            self.create_subscription(Float64MultiArray, reg.update_topic,
+                                     functools.partial(self._on_update, topic=reg.update_topic),
+                                     qos.large_vectors(), raw=True)  # raw: the size cap comes before decoding
+        self.get_logger().info(f"agent {reg.agent} registered ({reg.update_topic})"
+                               + ("; a restart: broadcasts now answer its new registration" if held else
+                                  f"; {len(self.registry.by_agent)}/{len(self.server.agent_ids)}"))
+        if held is not None:  # it ignores the open phase's broadcast, which names its old one
+            self.resent_for.discard(reg.agent)
+            self._resend_to_newcomers(renewed=True)
 
     @guarded
     def _on_update(self, raw: bytes, topic: str = "") -> None:
@@ -190,13 +201,14 @@ class ServerNode(Node):
         ids, listening = self.server.agent_ids, self._listening()
         subs = self.pub.get_subscription_count()
         # the recorder must hear the agents' first replies too, not only the server's first broadcast
-        unrecorded = [a for a, t in self.registered.items() if self.count_subscribers(t) < 1 + self.extra_subscribers]
-        everyone = (len(self.registered) == len(ids) and listening == len(self.registered)
-                    and subs >= len(self.registered) + self.extra_subscribers and not unrecorded)
+        registered = self.registry.by_agent
+        unrecorded = [a for a, r in registered.items() if self.count_subscribers(r.update_topic) < 1 + self.extra_subscribers]
+        everyone = (len(registered) == len(ids) and listening == len(registered)
+                    and subs >= len(registered) + self.extra_subscribers and not unrecorded)
         late = time.monotonic() - self.t_start > self.start_timeout and listening >= self.cfg.min_agents
-        missing = [a for a in ids if a not in self.registered]
-        why = (f"{len(self.registered)}/{len(ids)} agents registered" + (f" (missing {missing})" if missing else "")
-               + f", {listening} listening, {subs}/{len(self.registered) + self.extra_subscribers} subscribers on "
+        missing = [a for a in ids if a not in registered]
+        why = (f"{len(registered)}/{len(ids)} agents registered" + (f" (missing {missing})" if missing else "")
+               + f", {listening} listening, {subs}/{len(registered) + self.extra_subscribers} subscribers on "
                f"{self.pub.topic_name}" + (f", agent(s) {unrecorded}'s updates not yet recorded" if unrecorded else "")
                + f"; after start_timeout_s={self.start_timeout:g} a quorum of "
                f"{self.cfg.min_agents} listening agents is enough")
@@ -210,13 +222,14 @@ class ServerNode(Node):
         """Registered agents whose node subscribes to the global topic (by node name, so a
         recorder or a monitor subscribing too cannot make a missing agent look present)."""
         subs = self._subscriber_nodes()
-        wanted = Counter(self.agent_nodes.get(a, "") for a in self.registered)
+        wanted = Counter(r.node for r in self.registry.by_agent.values())
         return sum(min(subs[n], k) for n, k in wanted.items() if n) + wanted.get("", 0)
 
     def _listening_among(self, agents: list[int]) -> set[int]:
         """Those of ``agents`` whose node (as registered) subscribes to the global topic."""
         subs = self._subscriber_nodes()
-        return {a for a in agents if self.agent_nodes.get(a) and subs[self.agent_nodes[a]]}
+        nodes = {a: r.node for a, r in self.registry.by_agent.items()}
+        return {a for a in agents if nodes.get(a) and subs[nodes[a]]}
 
     def _say_waiting(self, why: str) -> None:
         now = time.monotonic()
@@ -263,21 +276,25 @@ class ServerNode(Node):
         self.deadline = time.monotonic() + self.timeout
 
     def _publish(self, env) -> None:
+        """Every broadcast names the registrations it answers (``registration``), under the signature."""
+        env = registration.acknowledged(env, self.registry.ack())
         self.pub.publish(to_msg(self.signer.sign(env) if self.signer else env))
         self.matched = self.pub.get_subscription_count()
 
-    def _resend_to_newcomers(self) -> None:
+    def _resend_to_newcomers(self, renewed: bool = False) -> None:
         """A missing agent's node matched the global topic again since the phase's broadcast
-        (a partition healed): send it again, once per agent and phase, same deadline. The
+        (a partition healed), or it registered again (a restart): send the broadcast again,
+        once per agent and phase, same deadline, naming the registrations now held. The
         broadcast is VOLATILE, so the agent would otherwise wait for the next round; the others
         answer from their cache, and the server takes an identical copy once. Another reader
         (a recorder, anyone on the domain) triggers nothing."""
         count = self.pub.get_subscription_count()
-        if count > self.matched and self.server.missing():
+        if (count > self.matched or renewed) and self.server.round_open and self.server.missing():
             back = self._listening_among(self.server.missing()) - self.resent_for
             if back:
-                self.get_logger().info(f"round {self.server.current_round}: agent(s) {sorted(back)} listening "
-                                       f"again, re-sending the {self.server.broadcast.kind}")
+                self.get_logger().info(f"round {self.server.current_round}: agent(s) {sorted(back)} "
+                                       f"{'registered' if renewed else 'listening'} again, re-sending the "
+                                       f"{self.server.broadcast.kind}")
                 self.resent_for |= back
                 self._publish(self.server.resend())
         self.matched = count
@@ -297,7 +314,7 @@ class ServerNode(Node):
 
     def _publish_status(self, refused: dict | None = None) -> None:
         st = self.server.state
-        self.status.publish(String(data=status(st.round, sorted(self.registered), dict(st.rejected), self.signer,
+        self.status.publish(String(data=status(st.round, sorted(self.registry.by_agent), dict(st.rejected), self.signer,
                                                refused)))
 
     def _finish(self) -> None:
