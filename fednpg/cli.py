@@ -228,7 +228,7 @@ def parser() -> argparse.ArgumentParser:
     i = sub.add_parser("init", help="a fleet's run directory: config, keys, round-0 checkpoint, node params")
     add_run_options(i)
     i.add_argument("--record", action=argparse.BooleanOptionalAction, default=False,
-                   help="the first round waits for one more subscriber (fednpg_recorder) on every topic")
+                   help="the first round waits for the recorder node /fednpg_recorder on every topic")
     i.add_argument("--round-timeout", type=float, default=300.0, help="seconds before a round closes without stragglers")
     i.set_defaults(func=cmd_init)
     pl = sub.add_parser("plot", help="PNG reward and communication curves of runs")

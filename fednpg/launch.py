@@ -27,6 +27,7 @@ from fednpg_server_node.live import check_port
 from fednpg_server_node.run_log import Progress, complete_rows
 from msgs_adapter.checks import ConfigError
 from msgs_adapter.dds_env import apply_large_message_profile
+from msgs_adapter.names import RECORDER_NODE
 from msgs_adapter.signing import SERVER, node_keys_dir, principal, provision_keys
 
 from .config import SERVER_KEYS, RunConfig
@@ -68,14 +69,14 @@ def node_params(cfg: RunConfig, out: Path, opts: LaunchOptions) -> tuple[dict, l
     server.update(algo=cfg.algo, seed=cfg.seed, run_dir=str(out.resolve()), iterations=cfg.iterations,
                   agents=list(range(cfg.agents)), keep_checkpoints=cfg.keep_checkpoints,
                   round_timeout_s=float(opts.round_timeout_s), start_timeout_s=float(opts.start_timeout_s),
-                  extra_subscribers=int(opts.record), keys_dir=str(node_keys(out, SERVER)),
+                  recorder_node=RECORDER_NODE if opts.record else "", keys_dir=str(node_keys(out, SERVER)),
                   live_port=int(opts.live_port), live_host=opts.live_host, run_id=rid)
     # no 'checkpoint': the server takes the newest in run_dir/checkpoints, so a restart (by hand
     # from params/server.yaml, or fednpg run --resume) continues instead of starting at round 0
     agent = {k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(cfg.agent).items()}
     agents = [{**agent, "agent_id": i, "seed": cfg.seed, "keys_dir": str(node_keys(out, principal(i))),
                "run_id": rid,
-               "state_dir": str(out.resolve() / "agents"), "extra_subscribers": int(opts.record)}
+               "state_dir": str(out.resolve() / "agents"), "recorder_node": RECORDER_NODE if opts.record else ""}
               for i in range(cfg.agents)]
     return server, agents
 

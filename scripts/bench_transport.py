@@ -81,6 +81,7 @@ def run(d: int, n: int, rounds: int, record: bool, out: Path) -> dict:
     from rosutil import fresh_domain, metrics_rows
 
     from fednpg.launch import Federation, ros_env, write_params
+    from msgs_adapter.names import RECORDER_NODE
     from fednpg_server_node import checkpoint
     from fednpg_server_node.server import FedServer
     from fednpg_server_node.config import ServerConfig
@@ -90,7 +91,7 @@ def run(d: int, n: int, rounds: int, record: bool, out: Path) -> dict:
     checkpoint.save(ck, FedServer.fresh(ServerConfig(obs_norm=False), list(range(n)), np.zeros(d)).state, {"algo": "admm"})
     params = write_params(out / "server.yaml", {
         "run_dir": str(out), "checkpoint": str(ck), "agents": list(range(n)), "iterations": rounds,
-        "round_timeout_s": 120.0, "keep_checkpoints": 1, "extra_subscribers": int(record)})
+        "round_timeout_s": 120.0, "keep_checkpoints": 1, "recorder_node": RECORDER_NODE if record else ""})
     fed = Federation(out, ros_env(fresh_domain()))
     try:
         if record:

@@ -4,6 +4,7 @@ none is aggregated or obeyed, each is logged and counted, nothing crashes."""
 from __future__ import annotations
 
 import json
+import time
 
 import numpy as np
 
@@ -253,3 +254,36 @@ def test_a_first_launchs_done_and_registrations_replayed_steer_no_agent_of_the_e
         assert "server finished after round 3" in text[f"agent_{i}"]
     assert "rejected: stale: registration of agent" in text["server"], text["server"]
     assert "Traceback" not in "".join(text.values())
+
+
+def test_a_monitor_on_the_topics_is_not_taken_for_the_recorder(tmp_path):
+    """With ``--record`` the first round waits for the recorder node by name: a monitor reading
+    the global and every update topic (``ros2 topic echo``, or anyone on the domain) once made
+    the count of readers and opened round 1 before the recorder listened, so the bag lacked it."""
+    from fednpg.audit import audit
+
+    domain = fresh_domain()
+    cfg = from_dict({"env": "Swimmer-v4", "agents": 2, "iterations": 1, "steps": 300, "seed": 1})
+    out = tmp_path / "run"
+    prepare(cfg, out)
+    server_p, agents_p = node_params(cfg, out, LaunchOptions(record=True))
+    fed = Federation(out, ros_env(domain))
+    probe = Probe(domain, "monitor")
+    for topic in (qos.GLOBAL_TOPIC, qos.update_topic(0), qos.update_topic(1)):
+        probe.node.create_subscription(Float64MultiArray, topic, lambda _m: None, qos.large_vectors())
+    try:
+        fed.start_nodes(server_p, agents_p)
+        wait_for(lambda: all("publishing on" in (out / "logs" / f"agent_{i}.log").read_text() for i in range(2)),
+                 60, "the agents to start")
+        deadline = time.monotonic() + 6.0
+        while time.monotonic() < deadline:
+            probe.executor.spin_once(timeout_sec=0.1)
+        assert not metrics_rows(out) and fed.alive() == ["server", "agent_0", "agent_1"]  # round 1 waits
+        fed.start("recorder", "msgs_adapter.recorder", args=["--out", str(out / "traffic")])
+        wait_for(lambda: fed.procs["server"].poll() is not None, 120, "the server to finish")
+    finally:
+        fed.stop()
+        fed.clean_shm()
+        probe.close()
+    assert fed.procs["server"].returncode == 0
+    assert sorted(audit(out / "traffic").rounds[1].agents) == [0, 1]  # round 1 is in the bag, whole

@@ -31,7 +31,7 @@ from msgs_adapter.checks import ConfigError  # noqa: E402
 from msgs_adapter.codec import from_msg, to_msg  # noqa: E402
 from msgs_adapter.envelope import EnvelopeError  # noqa: E402
 from msgs_adapter.checks import ParamDoc  # noqa: E402
-from msgs_adapter.node_main import SHARED_PARAMS, guarded, keys, run_node  # noqa: E402
+from msgs_adapter.node_main import SHARED_PARAMS, guarded, keys, run_node, subscriber_nodes  # noqa: E402
 from msgs_adapter.params import declare, peek, refuse_changes  # noqa: E402
 from msgs_adapter.registration import answers  # noqa: E402
 from msgs_adapter.signing import SERVER, principal  # noqa: E402
@@ -52,7 +52,6 @@ NODE_PARAMS = {
     "env_id": ("Swimmer-v4", AGENT_DOCS["env_id"]),
     "state_dir": ("", ParamDoc("directory where the agent saves its state after every reply, to resume "
                                "('': not saved)")),
-    "extra_subscribers": (0, ParamDoc("listeners besides the server (a recorder) its first reply waits for")),
     **SHARED_PARAMS,
 }
 
@@ -117,17 +116,24 @@ class AgentNode(Node):
                                     f"afresh (lambda_i = 0)")
 
     def _await_listeners(self, timeout_s: float = MATCH_TIMEOUT_S) -> None:
-        """Before the first reply: wait until the server and ``extra_subscribers`` others (the
-        recorder) are matched with the update publisher. The graph shows a subscription before
-        this writer has matched it, and a VOLATILE sample published in between is lost to it:
-        a recording once missed an agent's every update of a fast run that way."""
-        want = 1 + self.get_parameter("extra_subscribers").value
+        """Before the first reply: wait until a reader besides the recorder (the server) and the
+        ``recorder_node``, if set, subscribe to the update topic, and every reader is matched with
+        its publisher. The graph shows a subscription before this writer has matched it, and a
+        VOLATILE sample published in between is lost to it: a recording once missed an agent's
+        every update of a fast run that way."""
+        rec, topic = self.get_parameter("recorder_node").value, self.pub.topic_name
+
+        def ready() -> bool:
+            graph = subscriber_nodes(self, topic)
+            return (sum(n for name, n in graph.items() if name != rec) >= 1 and (not rec or graph[rec] > 0)
+                    and self.pub.get_subscription_count() >= sum(graph.values()))
         end = time.monotonic() + timeout_s
-        while self.pub.get_subscription_count() < want and time.monotonic() < end:
-            time.sleep(0.01)  # matching happens in DDS's threads, not in this executor
-        if self.pub.get_subscription_count() < want:
-            self.get_logger().warning(f"first reply sent with {self.pub.get_subscription_count()} of {want} "
-                                      f"subscribers matched after {timeout_s:g} s")
+        while not ready() and time.monotonic() < end:
+            time.sleep(0.01)  # discovery and matching happen in DDS's threads, not in this executor
+        if not ready():
+            self.get_logger().warning(f"first reply sent with {self.pub.get_subscription_count()} subscriber(s) "
+                                      f"matched{f' and recorder {rec} not among them' if rec else ''} after "
+                                      f"{timeout_s:g} s")
 
     def _health(self) -> tuple[bytes, str, dict]:
         """OK while it answers; WARN for WARN_S after it refused a broadcast (forged, malformed, old)."""

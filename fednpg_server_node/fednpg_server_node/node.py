@@ -29,7 +29,7 @@ from msgs_adapter import qos, registration  # noqa: E402
 from msgs_adapter.checks import ConfigError, ParamDoc, positive  # noqa: E402
 from msgs_adapter.codec import from_cdr, to_msg  # noqa: E402
 from msgs_adapter.envelope import EnvelopeError  # noqa: E402
-from msgs_adapter.node_main import SHARED_PARAMS, guarded, keys, run_node  # noqa: E402
+from msgs_adapter.node_main import SHARED_PARAMS, guarded, keys, run_node, subscriber_nodes  # noqa: E402
 from msgs_adapter.params import declare, refuse_changes  # noqa: E402
 from msgs_adapter.signing import SERVER, principal  # noqa: E402
 from msgs_adapter.status import status  # noqa: E402
@@ -53,7 +53,6 @@ NODE_PARAMS = {
                                         "changeable at run time, from the next broadcast")),
     "start_timeout_s": (300.0, ParamDoc("the first round waits this long for every agent, then for a quorum; "
                                         "changeable at run time")),
-    "extra_subscribers": (0, ParamDoc("listeners besides the agents (a recorder) the first round waits for")),
     "live_port": (0, ParamDoc("port of a Foxglove live view served by this node (0: none)", 0, 65535)),
     "live_host": ("127.0.0.1", ParamDoc("address the live view listens on")),
     **SHARED_PARAMS,
@@ -72,7 +71,7 @@ class ServerNode(Node):
         positive("iterations", p["iterations"], integer=True)
         self.iterations = p["iterations"]
         self.run_dir = Path(p["run_dir"])
-        self.extra_subscribers = int(p["extra_subscribers"])
+        self.recorder_node = p["recorder_node"]
         ck = Path(p["checkpoint"]) if p["checkpoint"] else checkpoint.latest(self.run_dir / "checkpoints")
         if ck is None:
             raise ConfigError("no checkpoint: set the 'checkpoint' parameter to an initial state (fednpg run writes one)")
@@ -191,32 +190,33 @@ class ServerNode(Node):
     # ---- the round loop --------------------------------------------------------------
     def _ready(self) -> tuple[bool, str]:
         """(open the round now?, why not). The first round this process opens waits until every
-        agent is registered and listening, and ``extra_subscribers`` others (the recorder of
-        ``fednpg run --record``) listen to it and to every agent's update topic, so round 1 is
-        recorded whole; after start_timeout_s a
-        quorum of listening agents is enough. Later rounds open at once on whoever is alive:
-        a dead agent, a dead recorder or a partition costs at most a deadline, never a stall."""
+        agent is registered and listening, every reader of the global topic is matched, and the
+        ``recorder_node`` (``fednpg run --record``'s recorder) subscribes to it and to every
+        agent's update topic, so round 1 is recorded whole; after start_timeout_s a quorum of
+        listening agents is enough. Later rounds open at once on whoever is alive: a dead agent,
+        a dead recorder or a partition costs at most a deadline, never a stall."""
         if self.opened:
             return True, ""
-        ids, listening = self.server.agent_ids, self._listening()
-        subs = self.pub.get_subscription_count()
+        ids, listening, rec = self.server.agent_ids, self._listening(), self.recorder_node
+        registered, graph = self.registry.by_agent, self._subscriber_nodes()
+        matched = self.pub.get_subscription_count()  # the graph shows a reader before this writer matched it
         # the recorder must hear the agents' first replies too, not only the server's first broadcast
-        registered = self.registry.by_agent
-        unrecorded = [a for a, r in registered.items() if self.count_subscribers(r.update_topic) < 1 + self.extra_subscribers]
+        unrecorded = [a for a, r in registered.items() if rec and not subscriber_nodes(self, r.update_topic)[rec]]
+        recorded = not rec or (graph[rec] and not unrecorded)
         everyone = (len(registered) == len(ids) and listening == len(registered)
-                    and subs >= len(registered) + self.extra_subscribers and not unrecorded)
+                    and matched >= sum(graph.values()) and recorded)
         late = time.monotonic() - self.t_start > self.start_timeout and listening >= self.cfg.min_agents
         missing = [a for a in ids if a not in registered]
         why = (f"{len(registered)}/{len(ids)} agents registered" + (f" (missing {missing})" if missing else "")
-               + f", {listening} listening, {subs}/{len(registered) + self.extra_subscribers} subscribers on "
-               f"{self.pub.topic_name}" + (f", agent(s) {unrecorded}'s updates not yet recorded" if unrecorded else "")
+               + f", {listening} listening, {matched}/{sum(graph.values())} readers of {self.pub.topic_name} matched"
+               + ("" if not rec or graph[rec] else f", recorder {rec} not listening yet")
+               + (f", agent(s) {unrecorded}'s updates not yet recorded" if unrecorded else "")
                + f"; after start_timeout_s={self.start_timeout:g} a quorum of "
                f"{self.cfg.min_agents} listening agents is enough")
         return everyone or late, why
 
     def _subscriber_nodes(self) -> Counter:
-        return Counter(f"{i.node_namespace.rstrip('/')}/{i.node_name}"
-                       for i in self.get_subscriptions_info_by_topic(self.pub.topic_name))
+        return subscriber_nodes(self, self.pub.topic_name)
 
     def _listening(self) -> int:
         """Registered agents whose node subscribes to the global topic (by node name, so a

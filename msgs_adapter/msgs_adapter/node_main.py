@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import functools
 import sys
+from collections import Counter
 from typing import Callable
 
 import rclpy
@@ -30,7 +31,16 @@ SHARED_PARAMS: dict[str, Spec] = {
                                        "verified")),
     "run_id": ("", ParamDoc("this federation's run id (fednpg run and fednpg init write one): a validly signed "
                             "message of another run is refused ('': not checked)")),
+    "recorder_node": ("", ParamDoc("fully qualified name of the recorder node the first round waits for, e.g. "
+                                   "/fednpg_recorder ('': none)")),
 }
+
+
+def subscriber_nodes(node: Node, topic: str) -> Counter:
+    """The fully qualified names of the nodes subscribing to ``topic``, one count per
+    subscription: a recorder is told by its name, not by being one more reader (a monitor such
+    as ``ros2 topic hz`` is one too)."""
+    return Counter(f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in node.get_subscriptions_info_by_topic(topic))
 
 
 def run_node(make_node: Callable[[], Node], prog: str, argv: list[str] | None = None,

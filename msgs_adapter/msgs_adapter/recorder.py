@@ -45,6 +45,7 @@ from rclpy.signals import SignalHandlerOptions  # noqa: E402
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime  # noqa: E402
 
 from msgs_adapter import qos  # noqa: E402
+from msgs_adapter.names import RECORDER  # noqa: E402
 from msgs_adapter.round_numbers import ROUND_NUMBERS, number_topic  # noqa: E402
 from msgs_adapter.telemetry import DIAGNOSTICS_TOPIC  # noqa: E402
 from msgs_adapter.mcap_io import VECTOR_TYPE, BagWriter, LogError, Topic, cdr_layout, type_hash  # noqa: E402
@@ -90,7 +91,7 @@ def message_class(type_name: str):
 class Recorder(Node):
     def __init__(self, out: str, compression: str = "zstd", split_bytes: int = 0, split_rounds: int = 0,
                  topics_regex: str = DEFAULT_TOPICS):
-        super().__init__("fednpg_recorder")
+        super().__init__(RECORDER)
         self.writer = BagWriter(out, compression)
         self.pattern = re.compile(topics_regex)
         self.split_bytes, self.split_rounds = split_bytes, split_rounds
