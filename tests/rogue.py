@@ -151,7 +151,7 @@ class Rogue:
     def bogus_registrations(self) -> None:
         """Registrations waiting on the transient-local topic for the server: a hijack of agent
         0's slot for the rogue's topic, unsigned and under its own key, and junk."""
-        hijack = {"agent": 0, "d": self.d, "update_topic": ROGUE_TOPIC}
+        hijack = {"agent": 0, "d": self.d, "update_topic": ROGUE_TOPIC, "nonce": "0123456789abcdef"}
         self._register("registration: hijack, unsigned", hijack)
         self._register("registration: hijack, own key", self.key.sign_fields(hijack))
         self._register("registration: unknown agent", {**hijack, "agent": 7})

@@ -1,43 +1,162 @@
-"""Registrations and the binding of broadcasts to them (msgs_adapter.registration)."""
+"""Registrations and the binding of broadcasts to them (msgs_adapter.registration), and the
+server node's side of it driven without DDS: a ServerNode with a fake publisher and graph and
+a real FedServer (after the red-team pass over the first version, issue #11)."""
 from __future__ import annotations
+
+import json
+import types
+from collections import Counter
 
 import numpy as np
 import pytest
 
 from msgs_adapter.envelope import make
-from msgs_adapter.registration import Registry, acknowledged, answers, parse
+from msgs_adapter.registration import HELD, Registry, acknowledged, answers, parse
 
-INFO = {"agent": 1, "d": 8, "update_topic": "/fednpg/agent_1/update", "node": "/fednpg_agent_1",
-        "nonce": "ab12cd34ef56ab78", "t": 100.0, "algo": "admm", "rho": 0.1}
+NONCES = [f"{i:016x}" for i in range(10)]
 
 
-def test_the_newest_start_of_an_agent_holds_its_slot():
-    reg = Registry()
-    first = parse(INFO)
-    assert reg.offer(first) == "new" and reg.offer(first) == "same"
-    later = parse({**INFO, "nonce": "0" * 16, "t": 200.0})
-    assert reg.offer(later) == "renewed"
-    assert reg.offer(first) == "older"  # a replay of the first start takes nothing back
-    assert reg.offer(parse({**INFO, "nonce": "1" * 16, "t": 200.0})) == "older"  # a tie keeps the first heard
-    assert reg.by_agent[1] == later and reg.ack() == "1:" + "0" * 16
+def info(agent: int = 1, nonce: str = NONCES[0], **more) -> dict:
+    return {"agent": agent, "d": 4, "update_topic": f"/fednpg/agent_{agent}/update", "node": f"/fednpg_agent_{agent}",
+            "nonce": nonce, "algo": "admm", "rho": 0.1, **more}
+
+
+def reg(agent: int = 1, nonce: str = NONCES[0]):
+    return parse(json.dumps(info(agent, nonce)))[0]
+
+
+def test_a_restart_is_named_at_once_and_a_replayed_older_registration_takes_nothing_away():
+    """No clock decides which registration is the newer: a robot whose clock went back is named
+    like any other, and a replayed old one only adds a dead process's nonce."""
+    r = Registry()
+    assert r.offer(reg(1, NONCES[0])) == "new" and r.offer(reg(1, NONCES[0])) == "same"
+    assert r.offer(reg(1, NONCES[1])) == "renewed"  # the restart
+    assert r.offer(reg(1, NONCES[0])) == "same"     # the old one replayed: both stay named
+    assert r.ack() == f"1:{NONCES[0]},1:{NONCES[1]}" and r.names(1, r.ack())
+    for n in NONCES[2:2 + HELD]:                     # a flood of old ones pushes the current one out ...
+        r.offer(reg(1, n))
+    assert f"1:{NONCES[1]}" not in r.ack() and len(r.ack().split(",")) == HELD
+    assert r.offer(reg(1, NONCES[1])) == "renewed"  # ... until it registers again (the agent node does)
+    assert f"1:{NONCES[1]}" in r.ack()
 
 
 def test_a_broadcast_answers_only_the_registrations_it_names():
-    reg = Registry()
+    r = Registry()
     for a in (0, 1):
-        reg.offer(parse({**INFO, "agent": a, "nonce": f"{a}" * 16}))
-    g = acknowledged(make("global", "admm", 3, [np.zeros(4), np.zeros(4)]), reg.ack())
-    assert answers(g, 0, "0" * 16) and answers(g, 1, "1" * 16)
-    assert not answers(g, 1, "0" * 16) and not answers(g, 2, "2" * 16)
-    assert not answers(make("global", "admm", 3, [np.zeros(4), np.zeros(4)]), 0, "0" * 16)  # names none
+        r.offer(reg(a, NONCES[a]))
+    g = acknowledged(make("global", "admm", 3, [np.zeros(4), np.zeros(4)]), r.ack())
+    assert answers(g, 0, NONCES[0]) and answers(g, 1, NONCES[1])
+    assert not answers(g, 1, NONCES[0]) and not answers(g, 2, NONCES[2])
+    assert not answers(make("global", "admm", 3, [np.zeros(4), np.zeros(4)]), 0, NONCES[0])  # names none
 
 
 @pytest.mark.parametrize("bad, why", [
-    ([1, 2], "JSON object"), ({**INFO, "agent": "x"}, "invalid literal"), ({"agent": 1}, "no 'd'"),
-    ({**INFO, "nonce": "0:1,2"}, "not alphanumeric"), ({**INFO, "t": "nan"}, "not finite"),
-    ({**INFO, "rho": [1]}, "must be a string or a real number"),
+    ("[0, 1]", "JSON object"), ("{not json", "Expecting property name"),
+    (json.dumps(info(agent="x")), "invalid literal"), (json.dumps({"agent": 1}), "no 'd'"),
+    (json.dumps(info(nonce="0:1,2")), "not 16 hex digits"), (json.dumps(info(nonce="a" * 17)), "not 16 hex"),
+    (json.dumps(info(rho=[1])), "must be a string or a real number"), (json.dumps(info(rho="nan")), "not finite"),
+    (json.dumps(info(pad="x" * 5000)), "more than 4,096: not read"),
 ])
 def test_a_malformed_registration_is_one_line(bad, why):
     with pytest.raises(ValueError, match=why) as err:
         parse(bad)
     assert "\n" not in str(err.value)
+
+
+# ---- the server node's registration logic, without DDS ----------------------------------
+class Pub:
+    def __init__(self):
+        self.sent, self.count, self.topic_name = [], 0, "/fednpg/global"
+
+    def publish(self, msg):
+        self.sent.append(msg)
+
+    def get_subscription_count(self):
+        return self.count
+
+
+def server_node(signer=None):
+    """A ServerNode of agents 0 and 1 with every ROS call faked: the graph is ``node.graph``."""
+    pytest.importorskip("rclpy")
+    from fednpg_server_node.config import ServerConfig
+    from fednpg_server_node.node import ServerNode
+    from fednpg_server_node.server import FedServer
+    from msgs_adapter.registration import Registry as Reg
+
+    n = ServerNode.__new__(ServerNode)
+    n.log = []
+    logger = types.SimpleNamespace(info=n.log.append, warning=n.log.append, error=n.log.append)
+    n.get_logger = lambda: logger
+    n.get_parameter = lambda name: types.SimpleNamespace(value=600.0)
+    n.create_subscription = lambda *a, **k: None
+    n.server = FedServer.fresh(ServerConfig(step="paper", obs_norm=False), [0, 1], np.zeros(4), log=n.log.append)
+    n.registry, n.update_topics, n.resent_for, n.matched, n.published_ack = Reg(), set(), set(), 0, ""
+    n.told_unknown = -1e9
+    from msgs_adapter.throttle import RateLimitedLog
+    n.throttled = RateLimitedLog(n.log.append)
+    n.signer, n.verifier = signer, None
+    n.pub, n.status = Pub(), Pub()
+    n.graph = Counter()
+    n._subscriber_nodes = lambda: n.graph
+    return n
+
+
+def register(n, agent: int, nonce: str, listening: bool = True) -> None:
+    from std_msgs.msg import String
+    if listening:
+        n.graph[f"/fednpg_agent_{agent}"] = 1
+        n.pub.count = sum(n.graph.values())
+    n._on_register(String(data=json.dumps(info(agent, nonce))))
+
+
+def named(n, agent: int, nonce: str) -> list[bool]:
+    """Which of the server's publications so far the agent process ``nonce`` would act on."""
+    from msgs_adapter.codec import from_msg
+    return [answers(from_msg(m), agent, nonce) for m in n.pub.sent]
+
+
+def test_a_registration_heard_after_the_broadcast_gets_it_re_sent():
+    """Agent 1's reader matched before the server heard its registration (the order seen over
+    ROS): the next tick re-sends the phase's broadcast naming it, once."""
+    n = server_node()
+    register(n, 0, NONCES[0])
+    n.graph["/fednpg_agent_1"], n.pub.count = 1, 2
+    n._broadcast(n.server.open_round())
+    n._resend_to_newcomers()             # matched, but not registered yet: nothing to send it
+    register(n, 1, NONCES[1])
+    for _ in range(3):
+        n._resend_to_newcomers()         # the next ticks
+    assert named(n, 1, NONCES[1]) == [False, True]
+
+
+def test_a_restart_whose_node_shows_in_the_graph_late_gets_it_re_sent():
+    """The restarted process registers before the graph shows its node: a later tick, once it
+    does, re-sends (the triggers are a state, not one-shot events)."""
+    n = server_node()
+    register(n, 0, NONCES[0])
+    register(n, 1, NONCES[1])
+    n._broadcast(n.server.open_round())
+    assert n.server.offer(make("update", "admm", 1, [np.ones(4), np.ones(4)], agent=0, eps=1, ret=1.0,
+                               steps=10)) is None
+    n.graph["/fednpg_agent_1"], n.pub.count = 0, 1   # the old process exits
+    n._resend_to_newcomers()
+    register(n, 1, NONCES[2], listening=False)        # the new one: registered, its node not in the graph yet
+    n.pub.count = 2
+    n._resend_to_newcomers()
+    n.graph["/fednpg_agent_1"] = 1
+    for _ in range(3):
+        n._resend_to_newcomers()
+    assert named(n, 1, NONCES[2]) == [False, True] and named(n, 1, NONCES[1]) == [True, True]
+
+
+def test_a_keyless_flood_of_unknown_ids_is_told_once_a_second():
+    """An id outside the fleet is told (a signed refusal) although no key of the fleet signs it;
+    a flood of them gets one status a second, and every one is counted."""
+    from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
+    from msgs_adapter.signing import Signer
+
+    n = server_node(Signer(Ed25519PrivateKey.generate(), "server", "run1"))
+    for nonce in NONCES:
+        register(n, 9, nonce, listening=False)
+    assert len(n.status.sent) == 1 and "unknown agent: agent 9" in n.status.sent[0].data
+    assert n.server.state.rejected["unknown agent"] == len(NONCES)

@@ -27,6 +27,7 @@ from msgs_adapter.moments import Moments  # noqa: E402
 from msgs_adapter.signing import Signer  # noqa: E402
 
 ROGUE_TOPIC = "/rogue/fednpg/agent_1/update"
+NONCE = "0123456789abcdef"  # registrations carry one (16 hex digits), or are malformed
 
 
 def bad_messages(rnd: int, d: int, sign) -> dict[str, Float64MultiArray]:
@@ -99,11 +100,12 @@ def test_rogue_messages_are_rejected_counted_and_left_out(tmp_path):
 
     node.create_subscription(Float64MultiArray, qos.GLOBAL_TOPIC, on_global, qos.large_vectors())
     try:
-        reg.publish(String(data=json.dumps({"agent": 0, "d": d, "update_topic": ROGUE_TOPIC})))  # hijack: unsigned
-        reg.publish(String(data=json.dumps(agent1.sign_fields({"agent": 0, "d": d, "update_topic": ROGUE_TOPIC}))))
-        reg.publish(String(data=json.dumps(agent1.sign_fields({"agent": 1, "d": d, "update_topic": ROGUE_TOPIC}))))
+        hijack = {"agent": 0, "d": d, "update_topic": ROGUE_TOPIC, "nonce": NONCE}
+        reg.publish(String(data=json.dumps(hijack)))  # unsigned
+        reg.publish(String(data=json.dumps(agent1.sign_fields(hijack))))
+        reg.publish(String(data=json.dumps(agent1.sign_fields({**hijack, "agent": 1}))))
         reg.publish(String(data="{not json"))  # a malformed registration is rejected too
-        reg.publish(String(data=json.dumps({"agent": 0, "d": d, "update_topic": "bad_topic!!"})))  # crashed the server
+        reg.publish(String(data=json.dumps({**hijack, "update_topic": "bad_topic!!"})))  # crashed the server
         fed.start_nodes(server_p, agents_p[:1])
 
         def finished():
@@ -204,7 +206,7 @@ def test_a_first_launchs_done_and_registrations_replayed_steer_no_agent_of_the_e
     replays, unchanged, the first launch's recorded globals (round 1's, which would choose a
     restore point, and the done=1, which would stop the agents) to the new agents before their
     server is up, then those and every recorded registration (which would take each agent's
-    slot back from its running process) for the whole run. None is obeyed; the run finishes,
+    slot from its running process) for the whole run. None is obeyed; the run finishes,
     equal to the uninterrupted simulator bit for bit."""
     from fednpg import cli
     from fednpg.launch import write_param_files
@@ -252,7 +254,7 @@ def test_a_first_launchs_done_and_registrations_replayed_steer_no_agent_of_the_e
     for i in range(2):
         assert text[f"agent_{i}"].count("shutting down") == 2  # the first launch's, and the extended run's real done
         assert "server finished after round 3" in text[f"agent_{i}"]
-    assert "rejected: stale: registration of agent" in text["server"], text["server"]
+    assert "registered again (/fednpg/agent_" in text["server"], text["server"]  # the replayed registrations
     assert "Traceback" not in "".join(text.values())
 
 

@@ -46,6 +46,7 @@ from .state_io import load as load_state  # noqa: E402
 
 WARN_S = 10.0  # how long a refused broadcast keeps the agent's health at WARN
 MATCH_TIMEOUT_S = 10.0  # the longest the first reply waits for its subscribers to match
+REREGISTER_S = 2.0  # an agent the server's broadcasts do not name registers again at most this often
 NODE_PARAMS = {
     "agent_id": (0, ParamDoc("this robot's agent id; its key is agent_<id>.key")),
     "seed": (0, ParamDoc("the federation's seed (this agent's streams derive from it and agent_id)")),
@@ -88,8 +89,10 @@ class AgentNode(Node):
         self.create_subscription(String, qos.STATUS_TOPIC, self._on_status, qos.registration())
         info = {"agent": agent_id, "d": self.agent.d, "update_topic": self.pub.topic_name,
                 "metrics_topic": self.metrics.topic_name, "node": self.get_fully_qualified_name(),
-                "nonce": self.nonce, "t": time.time(), "algo": self.agent.cfg.algo, "rho": self.agent.cfg.rho}
-        self.register.publish(String(data=json.dumps(self.signer.sign_fields(info) if self.signer else info)))
+                "nonce": self.nonce, "algo": self.agent.cfg.algo, "rho": self.agent.cfg.rho}
+        self.registration = String(data=json.dumps(self.signer.sign_fields(info) if self.signer else info))
+        self.register.publish(self.registration)
+        self.registered_at = time.monotonic()
         self.done, self.failure = False, None
         self.answered: tuple[int, str] | None = None  # (round, kind) of the last reply
         self.ignored, self.ignored_at = 0, -1e9       # broadcasts refused (forged, malformed, old), and when
@@ -152,6 +155,13 @@ class AgentNode(Node):
         self.ignored, self.ignored_at = self.ignored + 1, time.monotonic()
         self.throttled.say(category, f"ignored broadcast: {reason}")
 
+    def _register_again(self) -> None:
+        """The same registration once more, at most every REREGISTER_S: a server that lost it
+        (its HELD pushed out by replayed old ones, or a restart that missed it) hears it again."""
+        if time.monotonic() - self.registered_at >= REREGISTER_S:
+            self.register.publish(self.registration)
+            self.registered_at = time.monotonic()
+
     @guarded
     def _on_status(self, msg: String) -> None:
         reason, ignored = refusal(msg.data, self.agent.id, self.nonce, self.verifier)
@@ -175,6 +185,7 @@ class AgentNode(Node):
                 self._ignore("unacknowledged", f"unacknowledged: kind={env.kind} round={env.round} does not name "
                                                f"this agent's registration (the server has not heard it yet, or a "
                                                f"replay from before this agent started)")
+                self._register_again()
                 return
             if env.extra.get("done") == "1" and env.round > self.agent.heard:  # an old done is a replay
                 self.get_logger().info(f"server finished after round {env.round - 1}: shutting down")

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import json
 import sys
 import time
 from collections import Counter
@@ -34,6 +33,7 @@ from msgs_adapter.params import declare, refuse_changes  # noqa: E402
 from msgs_adapter.signing import SERVER, principal  # noqa: E402
 from msgs_adapter.status import status  # noqa: E402
 from msgs_adapter.telemetry import OK, ROUND_NUMBERS, WARN, Telemetry  # noqa: E402
+from msgs_adapter.throttle import RateLimitedLog  # noqa: E402
 
 from . import checkpoint  # noqa: E402
 from .live import live_view  # noqa: E402
@@ -43,6 +43,7 @@ from .server import FedServer, RoundResult  # noqa: E402
 
 SERVER_FIELDS = [f.name for f in dataclasses.fields(ServerConfig)]  # each one a parameter
 WAIT_LOG_S = 10.0  # while the server waits, one line per this many seconds says for what
+TELL_UNKNOWN_S = 1.0  # an agent id outside the fleet is told at most once per this many seconds
 NODE_PARAMS = {
     "run_dir": ("runs/ros", ParamDoc("run directory: checkpoints/, metrics.csv")),
     "checkpoint": ("", ParamDoc("server state to start from ('': the newest in run_dir/checkpoints)")),
@@ -102,7 +103,10 @@ class ServerNode(Node):
         if self.live:
             self.get_logger().info(f"live view on {self.live.url} (Foxglove: open connection, Foxglove WebSocket)")
         self.matched = 0          # readers matched with the global topic, as last seen
-        self.resent_for: set[int] = set()  # agents the open phase's broadcast was re-sent for
+        self.resent_for: set[tuple[int, str]] = set()  # (agent, nonce) the open phase's broadcast was re-sent for
+        self.published_ack = ""   # the registrations the last broadcast named
+        self.told_unknown = -1e9  # when an agent id outside the fleet was last told so
+        self.throttled = RateLimitedLog(self.get_logger().info)
         self.create_timer(0.02, self._tick)
 
     @property
@@ -118,14 +122,13 @@ class ServerNode(Node):
     @guarded
     def _on_register(self, msg: String) -> None:
         try:
-            info = json.loads(msg.data)
-            reg = registration.parse(info)
+            reg, info = registration.parse(msg.data)
             validate_full_topic_name(reg.update_topic)
         except (ValueError, InvalidTopicNameException) as err:
             reason = str(err).splitlines()[0] if str(err) else type(err).__name__
             self.server.reject("malformed", f"malformed: registration {msg.data[:80]!r}: {reason}")
             return
-        unknown = reg.agent not in self.server.agent_ids  # no key of this fleet can sign it: told all the same
+        unknown = reg.agent not in self.server.agent_ids  # no key of this fleet signs it: told all the same
         forged = self.verifier.check_registration(info) if self.verifier and not unknown else None
         if forged:  # a rogue registering first used to hijack the agent's slot
             self.server.reject(forged.split(":")[0], forged)
@@ -134,27 +137,24 @@ class ServerNode(Node):
         if refused:  # signed and bound to its registration's nonce: the agent exits on it (a robot
             # restarted with another params file too, not only at its first registration)
             self.server.reject(refused.split(":")[0], f"registration refused, agent told: {refused}")
-            self._publish_status({"agent": reg.agent, "nonce": reg.nonce, "reason": refused})
+            if not unknown or time.monotonic() - self.told_unknown >= TELL_UNKNOWN_S:  # a keyless flood
+                self.told_unknown = time.monotonic() if unknown else self.told_unknown  # gets one a second
+                self._publish_status({"agent": reg.agent, "nonce": reg.nonce, "reason": refused})
             return
-        held = self.registry.by_agent.get(reg.agent)
         fresh = self.registry.offer(reg)
         if fresh == "same":
-            return
-        if fresh == "older":
-            self.server.reject("stale", f"stale: registration of agent {reg.agent} made at t={reg.t:.3f}, before "
-                                        f"the one held (t={held.t:.3f}): a replay, or the robot's clock went back")
             return
         if reg.update_topic not in self.update_topics:
             self.update_topics.add(reg.update_topic)
             self.create_subscription(Float64MultiArray, reg.update_topic,
                                      functools.partial(self._on_update, topic=reg.update_topic),
                                      qos.large_vectors(), raw=True)  # raw: the size cap comes before decoding
-        self.get_logger().info(f"agent {reg.agent} registered ({reg.update_topic})"
-                               + ("; a restart: broadcasts now answer its new registration" if held else
-                                  f"; {len(self.registry.by_agent)}/{len(self.server.agent_ids)}"))
-        if held is not None:  # it ignores the open phase's broadcast, which names its old one
-            self.resent_for.discard(reg.agent)
-            self._resend_to_newcomers(renewed=True)
+        if fresh == "new":
+            self.get_logger().info(f"agent {reg.agent} registered ({reg.update_topic}); "
+                                   f"{len(self.registry.by_agent)}/{len(self.server.agent_ids)}")
+        else:  # its broadcasts name the new one from now on (a replayed old one names a dead process)
+            self.throttled.say(f"renewed {reg.agent}", f"agent {reg.agent} registered again ({reg.update_topic}): "
+                                                       f"a restart, or a replay of an earlier registration")
 
     @guarded
     def _on_update(self, raw: bytes, topic: str = "") -> None:
@@ -272,30 +272,32 @@ class ServerNode(Node):
 
     def _broadcast(self, env) -> None:
         self._publish(env)
-        self.resent_for: set[int] = set()
+        self.resent_for = set()
         self.deadline = time.monotonic() + self.timeout
 
     def _publish(self, env) -> None:
         """Every broadcast names the registrations it answers (``registration``), under the signature."""
-        env = registration.acknowledged(env, self.registry.ack())
+        self.published_ack = self.registry.ack()
+        env = registration.acknowledged(env, self.published_ack)
         self.pub.publish(to_msg(self.signer.sign(env) if self.signer else env))
         self.matched = self.pub.get_subscription_count()
 
-    def _resend_to_newcomers(self, renewed: bool = False) -> None:
+    def _resend_to_newcomers(self) -> None:
         """A missing agent's node matched the global topic again since the phase's broadcast
-        (a partition healed), or it registered again (a restart): send the broadcast again,
-        once per agent and phase, same deadline, naming the registrations now held. The
-        broadcast is VOLATILE, so the agent would otherwise wait for the next round; the others
-        answer from their cache, and the server takes an identical copy once. Another reader
-        (a recorder, anyone on the domain) triggers nothing."""
+        (a partition healed), or its newest registration is not among those the broadcast
+        names (a restart): send it again, naming the registrations now held, once per agent
+        registration and phase, same deadline. The broadcast is VOLATILE, so the agent would
+        otherwise wait for the next round; the others answer from their cache, and the server
+        takes an identical copy once. Another reader (a recorder, anyone) triggers nothing."""
         count = self.pub.get_subscription_count()
-        if (count > self.matched or renewed) and self.server.round_open and self.server.missing():
-            back = self._listening_among(self.server.missing()) - self.resent_for
+        if self.server.round_open and self.server.missing():
+            back = {a for a in self._listening_among(self.server.missing())
+                    if (a, self.registry.by_agent[a].nonce) not in self.resent_for
+                    and (count > self.matched or not self.registry.names(a, self.published_ack))}
             if back:
-                self.get_logger().info(f"round {self.server.current_round}: agent(s) {sorted(back)} "
-                                       f"{'registered' if renewed else 'listening'} again, re-sending the "
-                                       f"{self.server.broadcast.kind}")
-                self.resent_for |= back
+                self.get_logger().info(f"round {self.server.current_round}: agent(s) {sorted(back)} listening "
+                                       f"again or registered again, re-sending the {self.server.broadcast.kind}")
+                self.resent_for |= {(a, self.registry.by_agent[a].nonce) for a in back}
                 self._publish(self.server.resend())
         self.matched = count
 

@@ -1,9 +1,9 @@
 """Registrations, and every server broadcast bound to the registrations it answers.
 
-An agent registers with a fresh random nonce and its start time ``t``. The server keeps the
-newest registration of each agent and names every registered agent's nonce in each of its
-broadcasts (``reg=0:<nonce>,1:<nonce>``, inside the signature). An agent acts only on a
-broadcast that names its own nonce: one issued after the server heard this agent process.
+An agent registers with a fresh random nonce. The server names, in each of its broadcasts
+(``reg=0:<nonce>,1:<nonce>``, inside the signature), the nonces of the ``HELD`` newest
+registrations it has heard of each agent. An agent acts only on a broadcast that names its
+own nonce: one issued after the server heard this agent process.
 
 Round numbers alone cannot do this. A federation resumed from its checkpoint (``fednpg run
 --resume --iterations more``) repeats round numbers of its first launch, under the same run
@@ -11,18 +11,26 @@ id, so a recorded ``done=1`` of that launch, replayed, would stop the agents of 
 run, and a replayed old global would choose a restarting agent's restore point. A message
 signed before an agent process started cannot name that process's nonce.
 
-A replayed old registration of an agent (validly signed, same run) must not take its slot
-back from the running process either: the newest ``t`` wins, ties keep the first heard.
+Naming a dead process's nonce too gives nothing away: only that process would act on it. So
+the server need not decide which of two validly signed registrations of an agent is the
+newer (a replayed old one, or the restart of a robot whose clock went back), and no clock is
+trusted. A flood of replayed old registrations can push an agent's current nonce out of the
+``HELD``; the agent then registers again (``node.py``), so it can be delayed, never steered.
 """
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
+import re
 from typing import NamedTuple
 
 from .envelope import Envelope
 
 ACK = "reg"  # label key of a broadcast: agent:nonce of every registration it answers
+HELD = 3     # nonces named per agent: its newest registrations heard
+NONCE = re.compile(r"[0-9a-f]{16}")  # secrets.token_hex(8), as the agent node makes it
+MAX_CHARS = 4096  # a registration longer than this is not read (an honest one is a few hundred)
 
 
 class Registration(NamedTuple):
@@ -31,51 +39,60 @@ class Registration(NamedTuple):
     update_topic: str
     node: str
     nonce: str
-    t: float
     algo: str | None
     rho: float | None
 
 
-def parse(info: object) -> Registration:
-    """A registration's fields, checked; ValueError (one line) if one is missing or malformed."""
+def parse(text: str) -> tuple[Registration, dict]:
+    """A registration's fields, checked, and its JSON object (for the signature check);
+    ValueError (one line) if it is too long, or a field is missing or malformed."""
+    if len(text) > MAX_CHARS:
+        raise ValueError(f"{len(text):,} characters, more than {MAX_CHARS:,}: not read")
+    info = json.loads(text)
     if not isinstance(info, dict):
         raise ValueError(f"a registration is a JSON object, not {type(info).__name__}")
     try:
         agent, d, topic = int(info["agent"]), int(info["d"]), str(info["update_topic"])
-        t = float(info.get("t", 0.0))
         rho = float(info["rho"]) if "rho" in info else None
     except KeyError as err:
         raise ValueError(f"no {err.args[0]!r}") from None
     except (TypeError, ValueError, OverflowError) as err:
         raise ValueError(str(err).splitlines()[0] if str(err) else type(err).__name__) from None
-    nonce = str(info.get("nonce", ""))
-    if nonce and not nonce.isalnum():
-        raise ValueError(f"nonce {nonce[:20]!r} is not alphanumeric")
-    if not math.isfinite(t) or (rho is not None and not math.isfinite(rho)):
-        raise ValueError("t or rho is not finite")
-    return Registration(agent, d, topic, str(info.get("node", "")), nonce, t,
-                        str(info["algo"]) if "algo" in info else None, rho)
+    nonce = info.get("nonce")
+    if not isinstance(nonce, str) or not NONCE.fullmatch(nonce):
+        raise ValueError(f"nonce {str(nonce)[:20]!r} is not 16 hex digits")
+    if rho is not None and not math.isfinite(rho):
+        raise ValueError("rho is not finite")
+    return Registration(agent, d, topic, str(info.get("node", "")), nonce,
+                        str(info["algo"]) if "algo" in info else None, rho), info
 
 
 class Registry:
-    """The newest registration of each agent, and the ``reg=`` value that acknowledges them."""
+    """The newest registrations heard of each agent, and the ``reg=`` value that names them."""
 
     def __init__(self) -> None:
-        self.by_agent: dict[int, Registration] = {}
+        self.by_agent: dict[int, Registration] = {}  # the last one heard with a new nonce
+        self.nonces: dict[int, list[str]] = {}       # the HELD newest, oldest first
 
     def offer(self, reg: Registration) -> str:
-        """``new`` (first of this agent), ``renewed`` (a later start of it), ``same`` (the one
-        held, heard again) or ``older`` (a replay of an earlier start, or a clock gone back)."""
-        held = self.by_agent.get(reg.agent)
-        if held is not None and (reg.nonce, reg.t) == (held.nonce, held.t):
+        """``new`` (the first of this agent), ``renewed`` (another nonce: a restart, or a replay
+        of an earlier start) or ``same`` (a nonce it names already)."""
+        held = self.nonces.setdefault(reg.agent, [])
+        if reg.nonce in held:
             return "same"
-        if held is not None and reg.t <= held.t:
-            return "older"
+        held.append(reg.nonce)
+        del held[:-HELD]
+        first = reg.agent not in self.by_agent
         self.by_agent[reg.agent] = reg
-        return "new" if held is None else "renewed"
+        return "new" if first else "renewed"
+
+    def names(self, agent: int, ack: str) -> bool:
+        """``ack`` (a broadcast's ``reg=``) names this agent's newest registration."""
+        reg = self.by_agent.get(agent)
+        return reg is not None and f"{agent}:{reg.nonce}" in ack.split(",")
 
     def ack(self) -> str:
-        return ",".join(f"{a}:{r.nonce}" for a, r in sorted(self.by_agent.items()) if r.nonce)
+        return ",".join(f"{a}:{n}" for a in sorted(self.nonces) for n in self.nonces[a])
 
 
 def acknowledged(env: Envelope, ack: str) -> Envelope:
