@@ -41,6 +41,11 @@ Design choices a user may want to know:
   moments the previous rounds' replies carried, like theta and y.
 - An agent that missed broadcasts asks (``resync``) for the y_i and lambda_i the server holds, and
   the server's ``dual`` answer must be the replayed server's own mirror of them.
+- Broadcasts replayed into the log: every broadcast names the registrations it answers
+  (``reg=``), and the agents act only on those naming their own. So a broadcast that names
+  none of the registrations recorded in this log (a validly signed one of an earlier launch of
+  the run, such as its ``done=1``, replayed into an extended run) is a note and left out, as the
+  agents left it out.
 - Signatures: with the fleet's public keys (``keys/`` of the run, or ``--keys``) every message
   is verified before anything else, as the nodes do; an unsigned or forged one is injected,
   named with the key that really signed it when that is one of the fleet's.
@@ -58,8 +63,11 @@ import yaml
 
 from fednpg_server_node.config import ServerConfig
 from fednpg_server_node.server import FedServer, RoundResult, ServerState, is_resend
+from msgs_adapter import registration
 from msgs_adapter.envelope import AGENT_KINDS, Envelope, EnvelopeError, parse_label
 from msgs_adapter.mcap_io import VECTOR_TYPE, LogError, cdr_layout, log_home, read_log
+from msgs_adapter.names import REGISTER_TOPIC
+from msgs_adapter.registration import Registry
 from msgs_adapter.signing import Verifier
 
 from .config import from_saved
@@ -324,6 +332,27 @@ def _it(u: Upd) -> str | None:
     return u.env.extra.get("it") if u.env is not None else None
 
 
+def _register(registry: Registry, raw: bytes, verifier: Verifier | None) -> None:
+    """Take a recorded registration into ``registry`` as the server would (a malformed or
+    forged one the server refused too)."""
+    from msgs_adapter.codec import text_from_cdr
+    try:
+        reg, info = registration.parse(text_from_cdr(raw))
+    except ValueError:
+        return
+    if verifier is None or verifier.check_registration(info) is None:
+        registry.offer(reg)
+
+
+def _answers_any(registry: Registry, env: Envelope) -> bool:
+    """A broadcast names a registration of the log (or the log predates ``reg=``, or holds none)."""
+    named = env.extra.get(registration.ACK)
+    if named is None or not registry.nonces:
+        return True
+    held = set(registry.ack().split(","))
+    return any(pair in held for pair in named.split(","))
+
+
 def _decode(raw: bytes) -> Envelope:
     from msgs_adapter.codec import from_cdr  # rclpy's deserializer: a few ms per Humanoid message
     return from_cdr(raw)
@@ -356,7 +385,11 @@ def replay(log: str | Path, cfg: ServerConfig, agent_ids: list[int], atol: float
             rp.report.rounds += rp.closed == k
             done_upto = max(done_upto, k)
 
+    registry = Registry()  # the registrations in the log, as the server heard them
     for rec in read_log(log, truncated):
+        if rec.topic == REGISTER_TOPIC:
+            _register(registry, rec.data, verifier)
+            continue
         if rec.type != VECTOR_TYPE:
             continue
         try:
@@ -381,6 +414,9 @@ def replay(log: str | Path, cfg: ServerConfig, agent_ids: list[int], atol: float
             continue
         if kind in AGENT_KINDS:
             pending_u[k].append(Upd(env, agent, kind, error))
+        elif env is not None and not _answers_any(registry, env):
+            rp.problem(Problem(k, "note", f"kind={kind} names no registration in this log (reg=): signed before "
+                                          f"these agents started, replayed; the agents ignored it too", fatal=False))
         elif env is not None:
             pending_b[k].append(env)
             if kind == "global":

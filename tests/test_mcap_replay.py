@@ -2,6 +2,7 @@
 and tampered copies. Fast; the recorded ROS federation is in test_mcap_ros.py."""
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -369,3 +370,45 @@ def test_a_reply_the_recorder_logged_rounds_late_is_still_replayed_within_the_wi
     short = replay(late, cfg, agents, late_s=5.0)  # the same log with a window shorter than the delay
     assert not short.passed and (short.first_divergence().round, short.first_divergence().agent) == (2, 1), \
         summary(short)
+
+
+def test_a_first_launchs_done_replayed_into_an_extended_runs_log_is_a_note(tmp_path):
+    """The run's own server key signed a done=1 in an earlier launch of the same run; replayed
+    into the extended run's bag it names that launch's registrations (reg=), not those in this
+    log, so replay leaves it out as the agents did. Once failed as 'round 3 was not replayed'."""
+    import json
+
+    from rclpy.serialization import serialize_message
+    from std_msgs.msg import String
+
+    from msgs_adapter.signing import Signer
+    log = synthetic_run(tmp_path / "r", "admm", rounds=4, d=D, signed=True, run_id="run1")
+    keys = tmp_path / "r" / "keys"
+    server = Signer.load(keys, "server", "run1")
+    now = {a: f"{a:016x}" for a in range(3)}
+    ack = ",".join(f"{a}:{n}" for a, n in now.items())
+
+    def named(data: bytes, reg: str) -> bytes:
+        env = from_cdr(data)
+        return cdr(server.sign(dataclasses.replace(env, extra={**env.extra, "reg": reg})))
+
+    def edit(msgs):
+        regs = [("/fednpg/register", "std_msgs/msg/String", msgs[0][2] - 10, msgs[0][3] - 10, serialize_message(
+            String(data=json.dumps(Signer.load(keys, f"agent_{a}", "run1").sign_fields(
+                {"agent": a, "d": D, "update_topic": f"/robot_{a}/fednpg/agent_{a}/update", "nonce": n})))))
+                for a, n in now.items()]
+        msgs = [(*m[:-1], named(m[-1], ack)) if "agent" not in label_of(m[-1]) else m for m in msgs]
+        i = next(i for i, m in enumerate(msgs) if label_of(m[-1]).get("kind") == "global"
+                 and label_of(m[-1])["round"] == "3")
+        old = from_cdr(msgs[i][-1])
+        old_done = cdr(server.sign(dataclasses.replace(old, extra={**old.extra, "done": "1",
+                                                                    "reg": "0:" + "e" * 16 + ",1:" + "f" * 16})))
+        return regs + msgs[:i] + [(*msgs[i][:2], msgs[i][2] - 1, msgs[i][3] - 1, old_done)] + msgs[i:]
+
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "config.yaml").write_text((log.parent / "config.yaml").read_text())
+    (bad / "keys").symlink_to(keys)
+    report = run_replay(rewrite(log, bad / "traffic", edit))
+    assert report.passed and report.rounds == 4, summary(report)
+    assert [p.round for p in report.problems if "names no registration in this log" in p.detail] == [3]

@@ -20,7 +20,7 @@ import array
 
 import numpy as np
 from rclpy.serialization import deserialize_message
-from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
 
 from .envelope import Envelope, EnvelopeError, build
 
@@ -88,3 +88,12 @@ def from_cdr(raw: bytes | bytearray | memoryview) -> Envelope:
         reason = str(err).splitlines()[0] if str(err) else type(err).__name__
         raise EnvelopeError(f"CDR bytes do not decode as Float64MultiArray: {reason}") from None
     return from_msg(msg)
+
+
+def text_from_cdr(raw: bytes | bytearray | memoryview) -> str:
+    """The text of a recorded std_msgs/msg/String (a registration, a status); ValueError if not one."""
+    try:
+        return deserialize_message(bytes(raw), String).data
+    except (RuntimeError, TypeError) as err:
+        raise ValueError(f"CDR bytes do not decode as String: {str(err).splitlines()[0] if str(err) else err!r}") \
+            from None

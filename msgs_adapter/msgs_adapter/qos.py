@@ -18,9 +18,7 @@ from __future__ import annotations
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-GLOBAL_TOPIC = "/fednpg/global"
-STATUS_TOPIC = "/fednpg/status"
-REGISTER_TOPIC = "/fednpg/register"
+from .names import GLOBAL_TOPIC, REGISTER_TOPIC, STATUS_TOPIC  # noqa: F401  (the fleet-wide topics)
 
 
 def large_vectors() -> QoSProfile:
