@@ -18,8 +18,11 @@ Design choices a user may want to know:
 - Every other topic (register, status, metrics, /diagnostics, /fednpg/telemetry/*) is reported
   as control traffic, apart, by its last name (telemetry as one).
 - With the fleet's public keys (``keys/`` of the log's run, or ``--keys``) every vector message's
-  signature is verified too (this decodes the payloads): the report counts the verified,
-  unsigned and forged ones and names each forgery's claimed and real sender.
+  signature is verified too (this decodes the payloads), and so is each JSON message's
+  (registrations and agents' metrics by their agent's key, statuses by the server's): the
+  report counts the verified, unsigned and forged ones and names each forgery's claimed and
+  real sender. The per-round telemetry (``std_msgs/Float64``) has no room for a signature: the
+  signed record of a round is its broadcasts, which replay recomputes.
 """
 from __future__ import annotations
 
@@ -31,11 +34,12 @@ from pathlib import Path
 
 from msgs_adapter.envelope import AGENT_KINDS, EnvelopeError, parse_label
 from msgs_adapter.mcap_io import VECTOR_TYPE, LogError, cdr_layout, read_log, series
-from msgs_adapter.signing import Verifier
+from msgs_adapter.signing import SERVER, Verifier, principal
 
 from .runs import load_verifier
 
 BROADCAST_KINDS = ("global", "cgvec", "probe", "trial", "dual")
+SIGNED_JSON = ("register", "status", "metrics")  # control_kind of the JSON messages that carry sig=
 
 
 @dataclass
@@ -116,6 +120,8 @@ def audit(path: str | Path, verifier: Verifier | None = None) -> LogAudit:
     for rec in read_log(path, log.truncated):
         if rec.type != VECTOR_TYPE:
             log.control[control_kind(rec.topic)].add(0, len(rec.data))
+            if verifier is not None and control_kind(rec.topic) in SIGNED_JSON:
+                _verify_json(log, verifier, rec.data, rec.topic)
             continue
         try:
             layout = cdr_layout(rec.data)
@@ -157,6 +163,22 @@ def _verify(log: LogAudit, verifier: Verifier, data: bytes, topic: str) -> None:
     except EnvelopeError:
         return  # counted as bytes; replay names it
     reason = verifier.check(env)
+    log.signatures["verified" if reason is None else reason.split(":")[0]] += 1
+    if reason is not None:
+        log.forgeries.append(f"{reason} (on {topic})")
+
+
+def _verify_json(log: LogAudit, verifier: Verifier, data: bytes, topic: str) -> None:
+    """A registration or an agent's metrics must be signed by its agent, a status by the server."""
+    from msgs_adapter.codec import text_from_cdr
+    kind = control_kind(topic)
+    try:
+        info = json.loads(text_from_cdr(data))
+        claimed = SERVER if kind == "status" else principal(int(info["agent"]))
+    except (ValueError, KeyError, TypeError):
+        log.signatures["malformed"] += 1
+        return
+    reason = verifier.check_fields(info, claimed, kind)
     log.signatures["verified" if reason is None else reason.split(":")[0]] += 1
     if reason is not None:
         log.forgeries.append(f"{reason} (on {topic})")

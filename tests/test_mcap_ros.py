@@ -164,6 +164,17 @@ def test_recording_is_a_rosbag2_bag(recorded):
         assert all(q.history == QosHistory.UNKNOWN for q in profiles), topic  # not discovered, as in rosbag2
 
 
+def test_every_message_of_the_recording_is_signed_the_json_ones_too(recorded):
+    """Registrations and agents' metrics verify with their agent's key, statuses with the
+    server's, like every vector message."""
+    from fednpg.runs import load_verifier
+    a = audit(recorded, load_verifier(recorded, None))
+    json_messages = sum(a.control[k].messages for k in ("register", "status", "metrics"))
+    vectors = a.uplink_total()[0].messages + a.downlink_total().messages
+    assert set(a.signatures) == {"verified"} and not a.forgeries, (a.signatures, a.forgeries)
+    assert a.control["metrics"].messages and a.signatures["verified"] == json_messages + vectors
+
+
 def test_telemetry_is_typed_and_recorded(recorded):
     """Foxglove plots the bag: each round's numbers as Float64 (equal to metrics.csv), and every
     node's health on /diagnostics, the server's last status naming the last round."""

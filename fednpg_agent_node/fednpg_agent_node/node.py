@@ -90,7 +90,7 @@ class AgentNode(Node):
         info = {"agent": agent_id, "d": self.agent.d, "update_topic": self.pub.topic_name,
                 "metrics_topic": self.metrics.topic_name, "node": self.get_fully_qualified_name(),
                 "nonce": self.nonce, "algo": self.agent.cfg.algo, "rho": self.agent.cfg.rho}
-        self.registration = String(data=json.dumps(self.signer.sign_fields(info) if self.signer else info))
+        self.registration = String(data=self._signed(info))
         self.register.publish(self.registration)
         self.registered_at = time.monotonic()
         self.done, self.failure = False, None
@@ -212,9 +212,13 @@ class AgentNode(Node):
             return
         rep = self.agent.report
         if rep is not None and rep.round == env.round and env.kind in ("global", "dual"):
-            self.metrics.publish(String(data=json.dumps({
+            self.metrics.publish(String(data=self._signed({
                 "agent": self.agent.id, "round": rep.round, "returns": rep.episode_returns, "env_steps": rep.env_steps,
                 "timings_s": rep.timings, "cg_iterations": rep.cg_iterations})))
+
+    def _signed(self, info: dict) -> str:
+        """A JSON message of this agent's (registration, metrics), signed so no one speaks for it."""
+        return json.dumps(self.signer.sign_fields(info) if self.signer else info)
 
 
 def main(argv: list[str] | None = None) -> int:
