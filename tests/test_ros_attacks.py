@@ -10,14 +10,14 @@ run's theta after every round is then the simulator's for the same config, bit f
 each kind of attack refused and counted. As in tests/test_ros_federation.py, the bit-identity
 needs every honest message in time: the deadline is generous.
 
-The rogue records the wire, so the fleet starts as for ``fednpg run --record``: round 1 waits
-for one more listener on every topic, the rogue, and so it hears round 1 whole. Without that
+The rogue records the wire, so the fleet starts as for ``fednpg run --record`` with the rogue's
+node named as the recorder (``fednpg_recorder``: a name to wait for, no credential): round 1
+waits for it on every topic, and so it hears round 1 whole. Without that
 the federation (a round takes 0.2 s here) was over before DDS had handed the rogue the agents'
 registrations, in some runs: an attacker that is too slow attacks less, which tests nothing.
 """
 from __future__ import annotations
 
-import re
 
 from rosutil import Probe, assert_same_run, fresh_domain, metrics_rows, our_processes, wait_for  # noqa: I001
 
@@ -31,6 +31,7 @@ from fednpg.config import from_dict  # noqa: E402
 from fednpg.launch import Federation, LaunchOptions, node_params, prepare, ros_env  # noqa: E402
 from fednpg.simulate import simulate  # noqa: E402
 from fednpg_server_node import checkpoint  # noqa: E402
+from msgs_adapter.names import RECORDER  # noqa: E402
 
 CFG = {"env": "Swimmer-v4", "agents": 2, "iterations": 4, "steps": 300, "hidden": [16, 16], "seed": 5,
        "keep_checkpoints": 0}
@@ -47,7 +48,7 @@ def test_a_flood_of_attacks_leaves_the_run_bit_identical_to_a_clean_one(tmp_path
     server_p, agents_p = node_params(cfg, out, LaunchOptions(round_timeout_s=60, record=True))  # see above
     d = int(checkpoint.load(checkpoint.path_for(out / "checkpoints", 0))[0].theta.size)
     fed = Federation(out, ros_env(domain))
-    probe = Probe(domain, "rogue")
+    probe = Probe(domain, RECORDER)  # the recorder round 1 waits for (see above)
     rogue = Rogue(probe, out / "keys", d)
     try:
         rogue.bogus_registrations()
@@ -82,7 +83,8 @@ def test_a_flood_of_attacks_leaves_the_run_bit_identical_to_a_clean_one(tmp_path
     assert all(len(line) < 400 for line in server.splitlines())
     for i in range(cfg.agents):
         agent = logs[f"agent_{i}"]
-        # one line per category per 5 s: a broadcast's or a refusal's, whichever came first
-        assert all(re.search(f"ignored (broadcast|refusal): {c}: ", agent) for c in ("unsigned", "forged")), agent
+        # one line per category per 5 s, a broadcast's apart from a refusal's
+        assert all(f"ignored {what}: {c}: " in agent for what in ("broadcast", "refusal")
+                   for c in ("unsigned", "forged")), agent
         assert agent.count("shutting down") == 1
     assert not our_processes(out)

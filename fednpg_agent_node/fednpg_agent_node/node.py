@@ -166,7 +166,7 @@ class AgentNode(Node):
     def _on_status(self, msg: String) -> None:
         reason, ignored = refusal(msg.data, self.agent.id, self.nonce, self.verifier)
         if ignored:
-            self.throttled.say(ignored.split(":")[0], f"ignored refusal: {ignored}")
+            self.throttled.say("refusal " + ignored.split(":")[0], f"ignored refusal: {ignored}")  # apart from broadcasts
         if reason:
             self.failure, self.done = f"the server refused agent {self.agent.id}'s registration: {reason}", True
 
