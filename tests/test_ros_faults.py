@@ -249,7 +249,10 @@ def test_a_first_launchs_done_and_registrations_replayed_steer_no_agent_of_the_e
     assert {name: p.returncode for name, p in fed.procs.items()} == dict.fromkeys(fed.procs, 0)
     assert not our_processes(out)
     simulate(from_dict({**settings, "iterations": 3}), tmp_path / "sim", progress=False)
-    assert_same_run(out, tmp_path / "sim", 3, ignore=("wall_time_s", "rejected"))
+    # a replayed old registration heard during a phase names a nonce the broadcast did not, and the
+    # server cannot tell a dead process's from a restart's: it re-sends the phase once for it (the
+    # agents answer from their cache), which only the downlink count shows
+    assert_same_run(out, tmp_path / "sim", 3, ignore=("wall_time_s", "rejected", "downlink_bytes"))
     text = logs()
     for i in range(2):
         assert text[f"agent_{i}"].count("shutting down") == 2  # the first launch's, and the extended run's real done

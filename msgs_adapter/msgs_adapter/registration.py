@@ -16,6 +16,9 @@ the server need not decide which of two validly signed registrations of an agent
 newer (a replayed old one, or the restart of a robot whose clock went back), and no clock is
 trusted. A flood of replayed old registrations can push an agent's current nonce out of the
 ``HELD``; the agent then registers again (``node.py``), so it can be delayed, never steered.
+Nor can the server tell a replayed registration heard during a round from a restart's: it
+re-sends the open phase's broadcast once for each (the agents answer from their cache), which
+costs downlink, at most ``HELD`` re-sends per agent and phase.
 """
 from __future__ import annotations
 
