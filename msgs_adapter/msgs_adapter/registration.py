@@ -18,7 +18,7 @@ trusted. A flood of replayed old registrations can push an agent's current nonce
 ``HELD``; the agent then registers again (``node.py``), so it can be delayed, never steered.
 Nor can the server tell a replayed registration heard during a round from a restart's: it
 re-sends the open phase's broadcast once for each (the agents answer from their cache), which
-costs downlink, at most ``HELD`` re-sends per agent and phase.
+costs downlink: one re-send per phase for each distinct registration heard.
 """
 from __future__ import annotations
 
