@@ -91,6 +91,7 @@ def server_node(signer=None):
     n.create_subscription = lambda *a, **k: None
     n.server = FedServer.fresh(ServerConfig(step="paper", obs_norm=False), [0, 1], np.zeros(4), log=n.log.append)
     n.registry, n.update_topics, n.resent_for, n.matched, n.published_ack = Reg(), set(), set(), 0, ""
+    n.absent = set()
     n.told_unknown = -1e9
     from msgs_adapter.throttle import RateLimitedLog
     n.throttled = RateLimitedLog(n.log.append)
@@ -147,6 +148,44 @@ def test_a_restart_whose_node_shows_in_the_graph_late_gets_it_re_sent():
     for _ in range(3):
         n._resend_to_newcomers()
     assert named(n, 1, NONCES[2]) == [False, True] and named(n, 1, NONCES[1]) == [True, True]
+
+
+def test_a_reader_the_graph_cannot_name_may_be_the_missing_agent():
+    """After a partition past the lease rmw's graph showed the agent's reader again, but under
+    no node name (``_NODE_NAME_UNKNOWN_``): the re-send goes for the missing agent all the same."""
+    from fednpg_server_node.node import UNKNOWN_NODE
+    n = server_node()
+    register(n, 0, NONCES[0])
+    register(n, 1, NONCES[1])
+    n._broadcast(n.server.open_round())
+    assert n.server.offer(make("update", "admm", 1, [np.ones(4), np.ones(4)], agent=0, eps=1, ret=1.0,
+                               steps=10)) is None
+    n.graph["/fednpg_agent_1"], n.pub.count = 0, 1
+    n._resend_to_newcomers()
+    n.graph[UNKNOWN_NODE], n.pub.count = 1, 2
+    for _ in range(3):
+        n._resend_to_newcomers()
+    assert len(n.pub.sent) == 2
+
+
+def test_a_healed_partition_gets_it_re_sent_whichever_dds_shows_first():
+    """After a partition past the lease, DDS showed the agent's reader matching again before
+    its node's name (a 40 s cut once cost 3 rounds, not 1, that way): the re-send waits for
+    the name, then goes, once."""
+    n = server_node()
+    register(n, 0, NONCES[0])
+    register(n, 1, NONCES[1])
+    n._broadcast(n.server.open_round())
+    assert n.server.offer(make("update", "admm", 1, [np.ones(4), np.ones(4)], agent=0, eps=1, ret=1.0,
+                               steps=10)) is None
+    n.graph["/fednpg_agent_1"], n.pub.count = 0, 1   # the lease ran out: gone from the graph
+    n._resend_to_newcomers()
+    n.pub.count = 2                                   # the heal: its reader matches, no name yet
+    n._resend_to_newcomers()
+    n.graph["/fednpg_agent_1"] = 1                    # now the name
+    for _ in range(3):
+        n._resend_to_newcomers()
+    assert named(n, 1, NONCES[1]) == [True, True] and len(n.pub.sent) == 2
 
 
 def test_a_keyless_flood_of_unknown_ids_is_told_once_a_second():

@@ -43,6 +43,7 @@ from .server import FedServer, RoundResult  # noqa: E402
 
 SERVER_FIELDS = [f.name for f in dataclasses.fields(ServerConfig)]  # each one a parameter
 WAIT_LOG_S = 10.0  # while the server waits, one line per this many seconds says for what
+UNKNOWN_NODE = "_NODE_NAMESPACE_UNKNOWN_/_NODE_NAME_UNKNOWN_"  # a reader rmw's graph cannot name
 TELL_UNKNOWN_S = 1.0  # an agent id outside the fleet is told at most once per this many seconds
 NODE_PARAMS = {
     "run_dir": ("runs/ros", ParamDoc("run directory: checkpoints/, metrics.csv")),
@@ -105,6 +106,7 @@ class ServerNode(Node):
         self.matched = 0          # readers matched with the global topic, as last seen
         self.resent_for: set[tuple[int, str]] = set()  # (agent, nonce) the open phase's broadcast was re-sent for
         self.published_ack = ""   # the registrations the last broadcast named
+        self.absent: set[int] = set()  # missing agents whose node was no reader at a tick of this phase
         self.told_unknown = -1e9  # when an agent id outside the fleet was last told so
         self.throttled = RateLimitedLog(self.get_logger().info)
         self.create_timer(0.02, self._tick)
@@ -226,10 +228,15 @@ class ServerNode(Node):
         return sum(min(subs[n], k) for n, k in wanted.items() if n) + wanted.get("", 0)
 
     def _listening_among(self, agents: list[int]) -> set[int]:
-        """Those of ``agents`` whose node (as registered) subscribes to the global topic."""
+        """Those of ``agents`` whose node (as registered) subscribes to the global topic. A reader
+        the graph cannot name may be any of the others: after a partition past the DDS lease,
+        Fast DDS finds the agent's reader again but rmw's graph no longer knows its node
+        (``_NODE_NAME_UNKNOWN_``, seen here), and the re-send must not wait for a round."""
         subs = self._subscriber_nodes()
         nodes = {a: r.node for a, r in self.registry.by_agent.items()}
-        return {a for a in agents if nodes.get(a) and subs[nodes[a]]}
+        named = {a for a in agents if nodes.get(a) and subs[nodes[a]]}
+        unnamed = [a for a in agents if a not in named and a in nodes]
+        return named | set(unnamed[:subs[UNKNOWN_NODE]])
 
     def _say_waiting(self, why: str) -> None:
         now = time.monotonic()
@@ -272,7 +279,7 @@ class ServerNode(Node):
 
     def _broadcast(self, env) -> None:
         self._publish(env)
-        self.resent_for = set()
+        self.resent_for, self.absent = set(), set()
         self.deadline = time.monotonic() + self.timeout
 
     def _publish(self, env) -> None:
@@ -283,21 +290,26 @@ class ServerNode(Node):
         self.matched = self.pub.get_subscription_count()
 
     def _resend_to_newcomers(self) -> None:
-        """A missing agent's node matched the global topic again since the phase's broadcast
-        (a partition healed), or its newest registration is not among those the broadcast
-        names (a restart): send it again, naming the registrations now held, once per agent
+        """A missing agent's node is back on the global topic since the phase's broadcast (a
+        partition healed), or its newest registration is not among those the broadcast names
+        (a restart): send it again, naming the registrations now held, once per agent
         registration and phase, same deadline. The broadcast is VOLATILE, so the agent would
         otherwise wait for the next round; the others answer from their cache, and the server
-        takes an identical copy once. Another reader (a recorder, anyone) triggers nothing."""
+        takes an identical copy once. Another reader (a recorder, anyone) triggers nothing.
+        Decided from state at every tick, as DDS shows a reader's match and its node's name in
+        either order."""
         count = self.pub.get_subscription_count()
         if self.server.round_open and self.server.missing():
-            back = {a for a in self._listening_among(self.server.missing())
-                    if (a, self.registry.by_agent[a].nonce) not in self.resent_for
-                    and (count > self.matched or not self.registry.names(a, self.published_ack))}
+            missing = self.server.missing()
+            listening = self._listening_among(missing)
+            self.absent |= set(missing) - listening  # not a reader at some tick of this phase
+            back = {a for a in listening if (a, self.registry.by_agent[a].nonce) not in self.resent_for
+                    and (a in self.absent or count > self.matched or not self.registry.names(a, self.published_ack))}
             if back:
                 self.get_logger().info(f"round {self.server.current_round}: agent(s) {sorted(back)} listening "
                                        f"again or registered again, re-sending the {self.server.broadcast.kind}")
                 self.resent_for |= {(a, self.registry.by_agent[a].nonce) for a in back}
+                self.absent -= back
                 self._publish(self.server.resend())
         self.matched = count
 
