@@ -116,6 +116,20 @@ def named(n, agent: int, nonce: str) -> list[bool]:
     return [answers(from_msg(m), agent, nonce) for m in n.pub.sent]
 
 
+def agent_1_missing():
+    """Both agents registered and listening, round 1 broadcast, agent 0 answered; agent 1's
+    node then leaves the global topic (it exits, or the DDS lease runs out behind a cut)."""
+    n = server_node()
+    register(n, 0, NONCES[0])
+    register(n, 1, NONCES[1])
+    n._broadcast(n.server.open_round())
+    assert n.server.offer(make("update", "admm", 1, [np.ones(4), np.ones(4)], agent=0, eps=1, ret=1.0,
+                               steps=10)) is None
+    n.graph["/fednpg_agent_1"], n.pub.count = 0, 1
+    n._resend_to_newcomers()
+    return n
+
+
 def test_a_registration_heard_after_the_broadcast_gets_it_re_sent():
     """Agent 1's reader matched before the server heard its registration (the order seen over
     ROS): the next tick re-sends the phase's broadcast naming it, once."""
@@ -133,14 +147,7 @@ def test_a_registration_heard_after_the_broadcast_gets_it_re_sent():
 def test_a_restart_whose_node_shows_in_the_graph_late_gets_it_re_sent():
     """The restarted process registers before the graph shows its node: a later tick, once it
     does, re-sends (the triggers are a state, not one-shot events)."""
-    n = server_node()
-    register(n, 0, NONCES[0])
-    register(n, 1, NONCES[1])
-    n._broadcast(n.server.open_round())
-    assert n.server.offer(make("update", "admm", 1, [np.ones(4), np.ones(4)], agent=0, eps=1, ret=1.0,
-                               steps=10)) is None
-    n.graph["/fednpg_agent_1"], n.pub.count = 0, 1   # the old process exits
-    n._resend_to_newcomers()
+    n = agent_1_missing()
     register(n, 1, NONCES[2], listening=False)        # the new one: registered, its node not in the graph yet
     n.pub.count = 2
     n._resend_to_newcomers()
@@ -154,14 +161,7 @@ def test_a_reader_the_graph_cannot_name_may_be_the_missing_agent():
     """After a partition past the lease rmw's graph showed the agent's reader again, but under
     no node name (``_NODE_NAME_UNKNOWN_``): the re-send goes for the missing agent all the same."""
     from fednpg_server_node.node import UNKNOWN_NODE
-    n = server_node()
-    register(n, 0, NONCES[0])
-    register(n, 1, NONCES[1])
-    n._broadcast(n.server.open_round())
-    assert n.server.offer(make("update", "admm", 1, [np.ones(4), np.ones(4)], agent=0, eps=1, ret=1.0,
-                               steps=10)) is None
-    n.graph["/fednpg_agent_1"], n.pub.count = 0, 1
-    n._resend_to_newcomers()
+    n = agent_1_missing()
     n.graph[UNKNOWN_NODE], n.pub.count = 1, 2
     for _ in range(3):
         n._resend_to_newcomers()
@@ -172,14 +172,7 @@ def test_a_healed_partition_gets_it_re_sent_whichever_dds_shows_first():
     """After a partition past the lease, DDS showed the agent's reader matching again before
     its node's name (a 40 s cut once cost 3 rounds, not 1, that way): the re-send waits for
     the name, then goes, once."""
-    n = server_node()
-    register(n, 0, NONCES[0])
-    register(n, 1, NONCES[1])
-    n._broadcast(n.server.open_round())
-    assert n.server.offer(make("update", "admm", 1, [np.ones(4), np.ones(4)], agent=0, eps=1, ret=1.0,
-                               steps=10)) is None
-    n.graph["/fednpg_agent_1"], n.pub.count = 0, 1   # the lease ran out: gone from the graph
-    n._resend_to_newcomers()
+    n = agent_1_missing()
     n.pub.count = 2                                   # the heal: its reader matches, no name yet
     n._resend_to_newcomers()
     n.graph["/fednpg_agent_1"] = 1                    # now the name
