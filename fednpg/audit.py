@@ -162,10 +162,7 @@ def _verify(log: LogAudit, verifier: Verifier, data: bytes, topic: str) -> None:
         env = from_cdr(data)
     except EnvelopeError:
         return  # counted as bytes; replay names it
-    reason = verifier.check(env)
-    log.signatures["verified" if reason is None else reason.split(":")[0]] += 1
-    if reason is not None:
-        log.forgeries.append(f"{reason} (on {topic})")
+    _tally(log, verifier.check(env), topic)
 
 
 def _verify_json(log: LogAudit, verifier: Verifier, data: bytes, topic: str) -> None:
@@ -178,7 +175,11 @@ def _verify_json(log: LogAudit, verifier: Verifier, data: bytes, topic: str) -> 
     except (ValueError, KeyError, TypeError):
         log.signatures["malformed"] += 1
         return
-    reason = verifier.check_fields(info, claimed, kind)
+    _tally(log, verifier.check_fields(info, claimed, kind), topic)
+
+
+def _tally(log: LogAudit, reason: str | None, topic: str) -> None:
+    """Count a signature check's outcome; a failure is listed with the topic it came on."""
     log.signatures["verified" if reason is None else reason.split(":")[0]] += 1
     if reason is not None:
         log.forgeries.append(f"{reason} (on {topic})")

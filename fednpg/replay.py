@@ -347,10 +347,7 @@ def _register(registry: Registry, raw: bytes, verifier: Verifier | None) -> None
 def _answers_any(registry: Registry, env: Envelope) -> bool:
     """A broadcast names a registration of the log (or the log predates ``reg=``, or holds none)."""
     named = env.extra.get(registration.ACK)
-    if named is None or not registry.nonces:
-        return True
-    held = set(registry.ack().split(","))
-    return any(pair in held for pair in named.split(","))
+    return named is None or not registry.nonces or registry.names_any(named)
 
 
 def _decode(raw: bytes) -> Envelope:

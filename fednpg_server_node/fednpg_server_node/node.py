@@ -139,9 +139,11 @@ class ServerNode(Node):
         if refused:  # signed and bound to its registration's nonce: the agent exits on it (a robot
             # restarted with another params file too, not only at its first registration)
             self.server.reject(refused.split(":")[0], f"registration refused, agent told: {refused}")
-            if not unknown or time.monotonic() - self.told_unknown >= TELL_UNKNOWN_S:  # a keyless flood
-                self.told_unknown = time.monotonic() if unknown else self.told_unknown  # gets one a second
-                self._publish_status({"agent": reg.agent, "nonce": reg.nonce, "reason": refused})
+            if unknown:  # unverified: a keyless flood of them gets one answer a second (all counted)
+                if time.monotonic() - self.told_unknown < TELL_UNKNOWN_S:
+                    return
+                self.told_unknown = time.monotonic()
+            self._publish_status({"agent": reg.agent, "nonce": reg.nonce, "reason": refused})
             return
         fresh = self.registry.offer(reg)
         if fresh == "same":
@@ -299,18 +301,18 @@ class ServerNode(Node):
         Decided from state at every tick, as DDS shows a reader's match and its node's name in
         either order."""
         count = self.pub.get_subscription_count()
-        if self.server.round_open and self.server.missing():
-            missing = self.server.missing()
-            listening = self._listening_among(missing)
-            self.absent |= set(missing) - listening  # not a reader at some tick of this phase
-            back = {a for a in listening if (a, self.registry.by_agent[a].nonce) not in self.resent_for
-                    and (a in self.absent or count > self.matched or not self.registry.names(a, self.published_ack))}
-            if back:
-                self.get_logger().info(f"round {self.server.current_round}: agent(s) {sorted(back)} listening "
-                                       f"again or registered again, re-sending the {self.server.broadcast.kind}")
-                self.resent_for |= {(a, self.registry.by_agent[a].nonce) for a in back}
-                self.absent -= back
-                self._publish(self.server.resend())
+        missing = self.server.missing() if self.server.round_open else []
+        listening = self._listening_among(missing) if missing else set()  # no graph query when all answered
+        self.absent |= set(missing) - listening  # not a reader at some tick of this phase
+        back = {(a, self.registry.by_agent[a].nonce) for a in listening
+                if a in self.absent or count > self.matched or not self.registry.names(a, self.published_ack)}
+        back -= self.resent_for
+        if back:
+            self.get_logger().info(f"round {self.server.current_round}: agent(s) {sorted(a for a, _ in back)} "
+                                   f"listening again or registered again, re-sending the {self.server.broadcast.kind}")
+            self.resent_for |= back
+            self.absent -= {a for a, _ in back}
+            self._publish(self.server.resend())
         self.matched = count
 
     def _report(self, row: dict, res: RoundResult) -> None:

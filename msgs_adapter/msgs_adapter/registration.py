@@ -92,10 +92,19 @@ class Registry:
     def names(self, agent: int, ack: str) -> bool:
         """``ack`` (a broadcast's ``reg=``) names this agent's newest registration."""
         reg = self.by_agent.get(agent)
-        return reg is not None and f"{agent}:{reg.nonce}" in ack.split(",")
+        return reg is not None and _pair(agent, reg.nonce) in ack.split(",")
+
+    def names_any(self, ack: str) -> bool:
+        """``ack`` names at least one of the registrations held."""
+        return not set(ack.split(",")).isdisjoint(self.ack().split(","))
 
     def ack(self) -> str:
-        return ",".join(f"{a}:{n}" for a in sorted(self.nonces) for n in self.nonces[a])
+        return ",".join(_pair(a, n) for a in sorted(self.nonces) for n in self.nonces[a])
+
+
+def _pair(agent: int, nonce: str) -> str:
+    """One registration as ``reg=`` names it."""
+    return f"{agent}:{nonce}"
 
 
 def acknowledged(env: Envelope, ack: str) -> Envelope:
@@ -105,4 +114,4 @@ def acknowledged(env: Envelope, ack: str) -> Envelope:
 
 def answers(env: Envelope, agent: int, nonce: str) -> bool:
     """The broadcast was issued for this agent process: it names its registration's nonce."""
-    return f"{agent}:{nonce}" in env.extra.get(ACK, "").split(",")
+    return _pair(agent, nonce) in env.extra.get(ACK, "").split(",")
