@@ -212,6 +212,7 @@ def test_a_first_launchs_done_and_registrations_replayed_steer_no_agent_of_the_e
     from fednpg.launch import write_param_files
     from fednpg.simulate import simulate
     from msgs_adapter.mcap_io import read_log
+    from msgs_adapter.names import RECORDER
     from rosutil import assert_same_run, our_processes
 
     settings = {"env": "Swimmer-v4", "agents": 2, "steps": 300, "seed": 3, "keep_checkpoints": 0}
@@ -222,17 +223,22 @@ def test_a_first_launchs_done_and_registrations_replayed_steer_no_agent_of_the_e
     first = [(r.topic, r.data) for r in read_log(out / "traffic") if r.topic in (qos.GLOBAL_TOPIC, qos.REGISTER_TOPIC)]
     assert any(b"done=1" in data for _t, data in first)
     domain = fresh_domain()
-    server_p, agents_p = node_params(from_dict({**settings, "iterations": 3}), out, LaunchOptions())
+    # the rogue is named as the recorder the first round waits for, so the round cannot open (and
+    # the 0.3 s run end) before the server has discovered the rogue and heard its replays
+    server_p, agents_p = node_params(from_dict({**settings, "iterations": 3}), out, LaunchOptions(record=True))
     server_file, agent_files = write_param_files(out, server_p, agents_p)
     fed = Federation(out, ros_env(domain))
-    probe = Probe(domain, "rogue")
+    probe = Probe(domain, RECORDER)
     pubs = {qos.GLOBAL_TOPIC: probe.node.create_publisher(Float64MultiArray, qos.GLOBAL_TOPIC, qos.large_vectors()),
             qos.REGISTER_TOPIC: probe.node.create_publisher(String, qos.REGISTER_TOPIC, qos.registration())}
+    for topic in (qos.GLOBAL_TOPIC, qos.update_topic(0), qos.update_topic(1)):
+        probe.node.create_subscription(Float64MultiArray, topic, lambda _m: None, qos.large_vectors())
     logs = lambda: {p.stem: p.read_text() for p in (out / "logs").iterdir()}  # noqa: E731
 
     def replaying(until) -> bool:
         for topic, data in first:
             pubs[topic].publish(data)  # serialized, byte for byte as recorded
+        probe.executor.spin_once(timeout_sec=0)  # take what its readers got: KEEP_ALL must not back up
         return until()
     try:
         for path in agent_files:
