@@ -78,6 +78,9 @@ def test_rogue_messages_are_rejected_counted_and_left_out(tmp_path):
         env = from_msg(m)
         if env.kind != "global" or env.round != 1 or "sent" in seen:
             return
+        # a VOLATILE sample sent before this writer matched agent 0's reader is lost to it (seen
+        # once under load: agent 0 logged none of the forged broadcasts); as rogue.py does
+        wait_for(lambda: glob.get_subscription_count() >= 1, 10, "agent 0's reader of the rogue's globals", step=0.01)
         for msg in bad_messages(1, d, agent1.sign).values():
             pub.publish(msg)
         mine = np.linspace(-1e-3, 1e-3, d)
