@@ -1,0 +1,289 @@
+"""The paper's tables beside ours, and a verdict on each of its claims, from one budget's runs.
+
+    python scripts/experiments/report.py [--budget horizon] [--out runs/experiments]
+
+Reads every complete run of the five experiments (refreshing each one's summary.json and
+plots, as run.py does when a set ends) and writes ``OUT/BUDGET/report.md``: Table 2 for
+Swimmer and Hopper with the paper's numbers beside ours (the default step rule and Algorithm
+1's own), Figure 3's rewards and uplink, Figure 4's selection drop, the runs' step evidence
+(KL, line search, critic), wall time, and the verdicts. It can run while run.py works: runs
+still going are left out and each table says how many seeds it holds.
+
+Why a script: 50 runs make a table by hand error-prone, and a verdict should follow one
+stated rule, not the reader's eye. The rules:
+
+- *ADMM within FedNPG's spread at N*: ADMM's mean lies in FedNPG's mean +- one std over
+  seeds (how Table 2 reads).
+- *N = 8 above N = 1*, *NPG above FedPPO*: Welch's 95% interval of the difference of the
+  means lies above 0 (``yes``); a higher mean whose interval holds 0 is ``higher, not
+  significant``.
+- *Selection drop < 6%*: 1 - mean(fraction) / mean(100%), on the means over seeds.
+- Targets: our N = 8 ADMM against the paper's Table 2 mean.
+
+A comparison needs two seeds a side; with fewer it says so instead of giving a verdict.
+"""
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import run as xr  # noqa: E402  (the runner next to this script: the plan and the summaries)
+
+from fednpg.plot import t975  # noqa: E402
+from msgs_adapter.checks import ConfigError  # noqa: E402
+
+SELECTION_LIMIT = 0.06  # the paper's "less than 6%"
+TABLE2 = ("table2_swimmer", "table2_hopper")
+FIG3 = ("fig3_swimmer", "fig3_humanoid")
+SELECTION = "selection_swimmer"
+ALGO_NAMES = {"admm": "FedNPG-ADMM", "fednpg-cg": "FedNPG (distributed CG)", "fedppo": "FedPPO",
+              "fednpg": "FedNPG (explicit H)"}
+
+
+@dataclass(frozen=True)
+class Finals:
+    """One configuration's final rewards, one per seed."""
+    values: tuple[float, ...]
+
+    @property
+    def n(self) -> int:
+        return len(self.values)
+
+    @property
+    def mean(self) -> float:
+        return float(np.mean(self.values)) if self.values else math.nan
+
+    @property
+    def std(self) -> float:
+        return float(np.std(self.values, ddof=1)) if self.n > 1 else math.nan
+
+    def __str__(self) -> str:
+        if not self.values:
+            return "not run yet"
+        digits = 0 if abs(self.mean) >= 1000 else 1
+        spread = f" ± {self.std:.{digits}f}" if self.n > 1 else ""
+        return f"{self.mean:.{digits}f}{spread} ({self.n} seed{'s' if self.n > 1 else ''})"
+
+
+def welch(a: Finals, b: Finals) -> tuple[float, float]:
+    """Difference of the means a - b and the half-width of its 95% interval (Welch)."""
+    va, vb = a.std ** 2 / a.n, b.std ** 2 / b.n
+    se = math.sqrt(va + vb)
+    if se == 0:
+        return a.mean - b.mean, 0.0
+    df = (va + vb) ** 2 / (va ** 2 / (a.n - 1) + vb ** 2 / (b.n - 1))
+    return a.mean - b.mean, t975(int(df) + 1) * se
+
+
+def too_few(a: Finals, b: Finals) -> str:
+    return f"no verdict, 2 seeds a side are needed: {a} against {b}"
+
+
+def above(a: Finals, b: Finals) -> str:
+    """Verdict on 'a above b'."""
+    if a.n < 2 or b.n < 2:
+        return too_few(a, b)
+    diff, half = welch(a, b)
+    span = f"difference {diff:+.1f}, 95% interval [{diff - half:+.1f}, {diff + half:+.1f}]"
+    if diff - half > 0:
+        return f"yes ({span})"
+    return f"higher, not significant ({span})" if diff > 0 else f"no ({span})"
+
+
+def within_spread(admm: Finals, fednpg: Finals) -> str:
+    """Verdict on 'ADMM within FedNPG's spread'."""
+    if admm.n < 2 or fednpg.n < 2:
+        return too_few(admm, fednpg)
+    gap = admm.mean - fednpg.mean
+    verdict = "yes" if abs(gap) <= fednpg.std else ("no, above" if gap > 0 else "no, below")
+    return f"{verdict} (ADMM - FedNPG = {gap:+.1f}; FedNPG's std {fednpg.std:.1f})"
+
+
+def selection_drop(part: Finals, full: Finals) -> str:
+    """Verdict on 'selecting a fraction of the agents costs less than 6%'."""
+    if not part.n or not full.n:
+        return "not run yet"
+    drop = 1 - part.mean / full.mean
+    seeds = "" if min(part.n, full.n) > 1 else " (1 seed: no spread, a first look only)"
+    verdict = "yes" if drop < SELECTION_LIMIT else "no"
+    return f"{verdict}: {100 * drop:+.1f}% drop{seeds}"
+
+
+def target(ours: Finals, paper: float) -> str:
+    if not ours.n:
+        return "not run yet"
+    gap = ours.mean / paper - 1
+    verdict = "met" if gap >= 0 else f"short by {paper - ours.mean:.1f} ({-100 * gap:.1f}%)"
+    return f"{ours} against {paper:g}: {verdict}"
+
+
+# ---- reading the summaries ---------------------------------------------------------------------------
+class Experiment:
+    """One experiment's summary, looked up by grid values."""
+
+    def __init__(self, summary: dict[str, Any]) -> None:
+        self.summary = summary
+        self.configs = summary["configs"]
+
+    def config(self, **point: Any) -> dict[str, Any] | None:
+        return next((c for c in self.configs if c["settings"] == point), None)
+
+    def finals(self, **point: Any) -> Finals:
+        c = self.config(**point)
+        return Finals(tuple(f for f in c["final_reward_per_seed"] if f is not None) if c else ())
+
+    def paper(self, **point: Any) -> str:
+        c = self.config(**point)
+        p = c and c["paper"]
+        return f"{p['mean']:g} ± {p['std']:g}" if p else "-"
+
+
+def _bytes(c: dict[str, Any] | None) -> str:
+    x = c and c["uplink_bytes_per_agent_per_round"]
+    return f"{x:,.0f}" if x else "-"
+
+
+def table2(exp: Experiment, env: str) -> list[str]:
+    ns = sorted({c["settings"]["agents"] for c in exp.configs})
+    lines = [f"### Table 2, {env}", "",
+             "| N | FedNPG, ours | FedNPG, paper | FedNPG-ADMM, ours | FedNPG-ADMM, paper | ADMM with "
+             "Algorithm 1's step, ours | uplink B/agent/round, ADMM | FedNPG-CG |",
+             "|---|---|---|---|---|---|---|---|"]
+    for n in ns:
+        paper_step = exp.finals(agents=n, algo="admm", step="paper")
+        lines.append(f"| {n} | {exp.finals(agents=n, algo='fednpg-cg')} | {exp.paper(agents=n, algo='fednpg-cg')} "
+                     f"| {exp.finals(agents=n, algo='admm')} | {exp.paper(agents=n, algo='admm')} "
+                     f"| {paper_step if exp.config(agents=n, algo='admm', step='paper') else '-'} "
+                     f"| {_bytes(exp.config(agents=n, algo='admm'))} | {_bytes(exp.config(agents=n, algo='fednpg-cg'))} |")
+    return lines + [""]
+
+
+def fig3(exp: Experiment, env: str) -> list[str]:
+    lines = [f"### Figure 3, {env}, N = 8", "", "| algorithm | final reward, ours | uplink B/agent/round | "
+             "wall time per run |", "|---|---|---|---|"]
+    for c in exp.configs:
+        wall = c["wall_time_s_per_run"]
+        lines.append(f"| {ALGO_NAMES.get(c['settings']['algo'], c['settings']['algo'])} "
+                     f"| {exp.finals(**c['settings'])} | {_bytes(c)} | {xr.clock(wall) if wall else '-'} |")
+    return lines + [""]
+
+
+def selection(exp: Experiment) -> list[str]:
+    full = exp.finals(fraction=1.0)
+    lines = ["### Figure 4, agent selection, Swimmer-v4, N = 8, FedNPG-ADMM", "",
+             "| agents per round | final reward, ours | change vs 100% |", "|---|---|---|"]
+    for c in exp.configs:
+        f = exp.finals(**c["settings"])
+        change = f"{100 * (f.mean / full.mean - 1):+.1f}%" if f.n and full.n and c["settings"]["fraction"] != 1.0 \
+            else "-"
+        lines.append(f"| {c['settings']['fraction']:.0%} | {f} | {change} |")
+    return lines + [""]
+
+
+def evidence(exps: dict[str, Experiment]) -> list[str]:
+    """Every configuration's step diagnostics, so a verdict can be traced to its cause."""
+    lines = ["### The runs' own evidence", "",
+             "Over every round of every seed: the share of steps with KL <= 1.5 delta and the largest, the "
+             "line search's mean tries and share of rounds without a step, the critic's final explained "
+             "variance and the final ||theta||.", "",
+             "| experiment | config | seeds | KL <= 1.5 delta | max KL | tries | no step | EV | ||theta|| |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for name, exp in exps.items():
+        for c in exp.configs:
+            s = c.get("steps") or {}
+            if not c["seeds"] or all(Path(r).is_symlink() for r in c["runs"]):
+                continue  # not run yet, or another experiment's run, listed there
+            cells = [f"{100 * s['kl_within_1.5delta']:.1f}%" if s.get("kl_within_1.5delta") is not None else "-",
+                     f"{s['kl_max']:.3g}" if s.get("kl_max") is not None else "-",
+                     f"{s['ls_tries_mean']:.2f}" if s.get("ls_tries_mean") is not None else "-",
+                     f"{100 * s['no_step_share']:.1f}%" if s.get("no_step_share") is not None else "-",
+                     f"{s['explained_variance_final']:.2f}" if s.get("explained_variance_final") is not None else "-",
+                     f"{s['theta_norm_final']:.1f}" if s.get("theta_norm_final") is not None else "-"]
+            lines.append(f"| {name} | {c['config']} | {len(c['seeds'])} | " + " | ".join(cells) + " |")
+    return lines + [""]
+
+
+def verdicts(exps: dict[str, Experiment]) -> list[str]:
+    lines = ["## Verdicts on the paper's claims", ""]
+    for name in TABLE2:
+        if name not in exps:
+            continue
+        exp, env = exps[name], name.split("_")[1].capitalize()
+        for n in sorted({c["settings"]["agents"] for c in exp.configs}):
+            lines.append(f"- {env}, N = {n}, ADMM within FedNPG's spread: "
+                         + within_spread(exp.finals(agents=n, algo="admm"), exp.finals(agents=n, algo="fednpg-cg")))
+        for algo in ("admm", "fednpg-cg"):
+            lines.append(f"- {env}, {ALGO_NAMES[algo]}, N = 8 above N = 1: "
+                         + above(exp.finals(agents=8, algo=algo), exp.finals(agents=1, algo=algo)))
+    if SELECTION in exps:
+        exp = exps[SELECTION]
+        for f in (0.75, 0.5):
+            lines.append(f"- Selection at {f:.0%}, drop < 6%: "
+                         + selection_drop(exp.finals(fraction=f), exp.finals(fraction=1.0)))
+    for name in FIG3:
+        if name not in exps:
+            continue
+        exp, env = exps[name], name.split("_")[1].capitalize()
+        for algo in ("admm", "fednpg-cg"):
+            lines.append(f"- {env}, {ALGO_NAMES[algo]} above FedPPO: "
+                         + above(exp.finals(algo=algo), exp.finals(algo="fedppo")))
+    for name, env in (("table2_swimmer", "Swimmer"), ("table2_hopper", "Hopper")):
+        if name in exps and (c := exps[name].config(agents=8, algo="admm")) and c["paper"]:
+            lines.append(f"- Target, {env}, N = 8 FedNPG-ADMM >= the paper's: "
+                         + target(exps[name].finals(agents=8, algo="admm"), c["paper"]["mean"]))
+    return lines + [""]
+
+
+def report(root: Path, budget: str) -> str:
+    """report.md's text, from the complete runs under ``root`` (a budget directory)."""
+    experiments = {e.name: e for e in xr.load_experiments()}
+    runs = xr.plan(list(experiments.values()), budget, {}, root.parent)
+    exps, walls, complete, planned = {}, 0.0, 0, 0
+    for name in (*TABLE2, *FIG3, SELECTION):
+        exp = experiments[name]
+        summary = xr.summarize(exp, runs[name], budget, root / name)
+        exps[name] = Experiment(summary)
+        owned = [r for r in runs[name] if not r.shared]
+        planned += len(owned)
+        for r in owned:
+            if xr.is_complete(r):
+                complete += 1
+                walls += float(xr.read_metrics(r.path)["wall_time_s"][-1])
+    head = [f"# The paper beside ours: the {budget} budget", "",
+            f"{complete} of {planned} runs complete; {xr.clock(walls)} of one core summed over them. Final reward: "
+            "per seed the mean of mean_return over the last 10% of rounds, then mean ± std (ddof 1) over "
+            "seeds; the paper's are over seeds 0-9. Each experiment's plots (95% t-intervals over seeds) are "
+            "in its plots/ directory.", ""]
+    body = [*table2(exps["table2_swimmer"], "Swimmer-v4"), *table2(exps["table2_hopper"], "Hopper-v4"),
+            *fig3(exps["fig3_swimmer"], "Swimmer-v4"), *fig3(exps["fig3_humanoid"], "Humanoid-v4"),
+            *selection(exps[SELECTION]), *evidence(exps)]
+    return "\n".join([*head, *verdicts(exps), "## Tables", "", *body])
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = xr.OneLineParser(prog="report.py", description=__doc__.splitlines()[0])
+    p.add_argument("--budget", default="horizon", choices=xr.BUDGETS)
+    p.add_argument("--out", default="runs/experiments", help="root of the run directories")
+    args = p.parse_args(argv)
+    root = Path(args.out) / args.budget
+    try:
+        if not root.is_dir():
+            raise ConfigError(f"no runs under {root}: run scripts/experiments/run.py all --budget {args.budget} first")
+        text = report(root, args.budget)
+    except ConfigError as err:
+        print(f"report.py: error: {err}", file=sys.stderr)
+        return 2
+    (root / "report.md").write_text(text)
+    print(text)
+    print(f"wrote {root / 'report.md'}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

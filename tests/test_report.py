@@ -1,0 +1,68 @@
+"""scripts/experiments/report.py: each verdict follows its stated rule, and can go either way."""
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "experiments" / "report.py"
+_spec = importlib.util.spec_from_file_location("experiments_report", SCRIPT)
+rp = importlib.util.module_from_spec(_spec)
+sys.modules[_spec.name] = rp  # dataclasses look their module up
+_spec.loader.exec_module(rp)
+
+F = rp.Finals
+
+
+def test_above_needs_the_whole_interval_above_zero():
+    assert rp.above(F((10.0, 11.0, 12.0)), F((1.0, 2.0, 3.0))).startswith("yes")
+    # difference 1; Welch: 2.9 degrees of freedom, rounded down to 2, half-width 4.303 * sqrt(1/3 + 4/3) = 5.6
+    assert rp.above(F((10.0, 11.0, 12.0)), F((8.0, 10.0, 12.0))).startswith("higher, not significant")
+    assert rp.above(F((1.0, 2.0, 3.0)), F((10.0, 11.0, 12.0))).startswith("no (")
+
+
+def test_one_seed_gives_no_verdict_but_shows_the_values():
+    text = rp.above(F((123.7,)), F((126.7, 125.0)))
+    assert text.startswith("no verdict") and "123.7 (1 seed)" in text and "125.8 ± 1.2 (2 seeds)" in text
+    assert rp.within_spread(F(()), F((1.0, 2.0))).startswith("no verdict")
+
+
+def test_within_spread_is_one_std_of_fednpg():
+    fednpg = F((121.0, 123.0, 125.0))  # std 2
+    assert rp.within_spread(F((120.0, 122.0, 124.0)), fednpg).startswith("yes")
+    assert rp.within_spread(F((118.0, 120.0, 122.0)), fednpg).startswith("no, below")
+    assert rp.within_spread(F((126.0, 126.0, 126.0)), fednpg).startswith("no, above")
+
+
+def test_selection_drop_limit_is_six_percent():
+    full = F((100.0, 100.0))
+    assert rp.selection_drop(F((95.0, 95.0)), full).startswith("yes: +5.0% drop")
+    assert rp.selection_drop(F((93.0, 93.0)), full).startswith("no: +7.0% drop")
+    assert "1 seed" in rp.selection_drop(F((99.0,)), full)
+
+
+def test_target_says_by_how_much_it_falls_short():
+    assert rp.target(F((123.7,)), 128.5).endswith("short by 4.8 (3.7%)")
+    assert rp.target(F((130.0, 131.0)), 128.5).endswith("met")
+
+
+def _config(settings: dict, finals: list, paper: dict | None = None) -> dict:
+    return {"settings": settings, "config": "x", "seeds": list(range(len(finals))), "runs": [],
+            "final_reward_per_seed": finals, "paper": paper, "uplink_bytes_per_agent_per_round": 78192.0,
+            "wall_time_s_per_run": 60.0, "steps": {}}
+
+
+def test_table2_puts_the_paper_beside_ours_and_algorithm_1s_step_apart():
+    exp = rp.Experiment({"configs": [
+        _config({"agents": 8, "algo": "admm"}, [124.0, 126.0], {"mean": 128.5, "std": 1.9}),
+        _config({"agents": 8, "algo": "admm", "step": "paper"}, [122.5]),
+        _config({"agents": 8, "algo": "fednpg-cg"}, [127.0, None], {"mean": 124.8, "std": 2.4}),
+    ]})
+    row = rp.table2(exp, "Swimmer-v4")[-2]
+    assert row.startswith("| 8 | 127.0 (1 seed) | 124.8 ± 2.4 | 125.0 ± 1.4 (2 seeds) | 128.5 ± 1.9 | 122.5 (1 seed) |")
+
+
+def test_missing_runs_are_a_one_line_error(tmp_path, capsys):
+    assert rp.main(["--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "no runs under" in err and err.count("\n") == 1
