@@ -6,6 +6,7 @@ run bit for bit; every comparison is against such a run made in the same test.
 from __future__ import annotations
 
 import csv
+import json
 import os
 import shutil
 import signal
@@ -63,6 +64,31 @@ def test_an_agent_restored_from_its_file_continues_bit_for_bit(tmp_path, algo, s
         got = [run_round(pool2, server2) for _ in range(3)]
         same = all(np.array_equal(r.theta, g.theta) and (r.kl == g.kl or np.isnan(r.kl)) for r, g in zip(ref, got))
         assert same == restore
+
+
+def _legacy_save(path: Path, state: dict) -> Path:
+    """An agent state as written before 644cd9a (JSON member ``__json__``) and d46aeab (no ``heard``)."""
+    arrays, meta = {}, {}
+    state_io._flatten({k: v for k, v in state.items() if k != "heard"}, "", arrays, meta)
+    np.savez(path, **arrays, __json__=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8))
+    return path
+
+
+def test_a_state_file_of_an_older_version_still_resumes_bit_for_bit(tmp_path):
+    """Resume points written by older versions (the horizon runs of docs/RESULTS.md among them)
+    continue under this one as they would have under theirs."""
+    cfg = from_dict({**SMALL, "iterations": 4, "obs_norm": True})
+    pool, server = build(cfg)
+    for _ in range(2):
+        run_round(pool, server)
+    files = {a.id: _legacy_save(tmp_path / f"agent_{a.id}.npz", a.state()) for a in pool.agents}
+    state = checkpoint.load(checkpoint.save(tmp_path / "server.npz", server.state, {}))[0]
+    ref = [run_round(pool, server) for _ in range(2)]
+    pool2, _ = build(cfg)
+    pool2.restore({i: state_io.load(f) for i, f in files.items()})
+    server2 = FedServer(cfg.server, pool2.ids, state)
+    got = [run_round(pool2, server2) for _ in range(2)]
+    assert all(np.array_equal(r.theta, g.theta) and r.kl == g.kl for r, g in zip(ref, got, strict=True))
 
 
 def test_a_state_file_of_another_agent_is_refused(tmp_path):

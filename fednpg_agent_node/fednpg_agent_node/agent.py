@@ -100,7 +100,9 @@ class FedAgent:
             self.problem = None if b is None else LocalProblem(self.policy, b["theta"], b["obs"], b["act"], b["adv"],
                                                                self.cfg.damping)
             self._direction = st["direction"]
-            self.round, self.heard, self._replies, self.report = int(st["round"]), int(st["heard"]), {}, None
+            # states from before d46aeab have no "heard": all were taken between rounds, where it is the round
+            self.round, self.heard = int(st["round"]), int(st.get("heard", st["round"]))
+            self._replies, self.report = {}, None
             self._held = None
         except (KeyError, TypeError, ValueError) as err:
             raise StateError(f"agent {self.id}: state does not fit: {err!r}") from None

@@ -18,6 +18,7 @@ import numpy as np
 from fednpg_server_node.checkpoint import atomic_savez
 
 META = "info"  # the JSON member (checkpoint.atomic_savez)
+LEGACY_META = "__json__"  # its name before 644cd9a, so states written then still load
 
 
 class StateError(ValueError):
@@ -52,10 +53,11 @@ def load(path: str | Path) -> dict[str, Any]:
     try:
         with np.load(path) as z:
             tree: dict[str, Any] = {}
-            for key, value in json.loads(z[META].tobytes().decode()).items():
+            meta = META if META in z.files or LEGACY_META not in z.files else LEGACY_META
+            for key, value in json.loads(z[meta].tobytes().decode()).items():
                 _set(tree, key, value)
             for key in z.files:
-                if key != META:
+                if key != meta:
                     _set(tree, key, z[key])
     except (OSError, EOFError, zipfile.BadZipFile, KeyError, ValueError, TypeError) as err:
         raise StateError(f"cannot read agent state {path}: {err!r}") from None
