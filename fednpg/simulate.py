@@ -98,7 +98,8 @@ def latest_resume_point(out: Path) -> Path | None:
     return found[-1] if found else None
 
 
-def _resume(cfg: RunConfig, out: Path, pool: AgentPool, server: FedServer) -> FedServer:
+def resume_server(cfg: RunConfig, out: Path, pool: AgentPool, server: FedServer) -> FedServer:
+    """The pool restored to the run's latest resume point, and the server that goes with it."""
     point = latest_resume_point(out)
     if point is None:
         raise ConfigError(f"{out} has no resume point (checkpoints/resume/round_*) at or before its last "
@@ -120,7 +121,7 @@ def simulate(cfg: RunConfig, out: str | Path, progress: bool = True, workers: in
     pool, server = build(cfg, workers)
     try:
         if resume:
-            server = _resume(cfg, out, pool, server)
+            server = resume_server(cfg, out, pool, server)
         meta = checkpoint_meta(cfg)
         rec = RunRecorder(out, cfg.keep_checkpoints, meta, append=resume, upto=server.state.round)
         bar = Progress(cfg.iterations, start=server.state.round) if progress else None

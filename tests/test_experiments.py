@@ -225,3 +225,19 @@ def test_step_curvature_diagnostic_runs(capsys):
                     "--set", "agents=2"]) == 0
     out = capsys.readouterr().out
     assert out.count("ratio") == 3 and "median ratio" in out
+
+
+def test_direction_quality_is_one_for_the_solved_system_and_less_for_one_admm_step(tmp_path, capsys):
+    """The measure can fail: CG run to tolerance is the exact NPG direction, one ADMM step is not."""
+    from fednpg.config import from_dict
+    from fednpg.simulate import simulate
+    dq = _load("direction_quality.py")
+    small = {"env": "Swimmer-v4", "agents": 2, "steps": 256, "hidden": [8, 8], "iterations": 1, "checkpoint_every": 1}
+    medians = {}
+    for algo, extra in (("fednpg-cg", {"cg_iters": 500}), ("admm", {})):
+        simulate(from_dict({**small, "algo": algo, **extra}), tmp_path / algo, progress=False)
+        assert dq.main([str(tmp_path / algo), "--rounds", "2"]) == 0
+        medians[algo] = float(capsys.readouterr().out.split("median efficiency ")[1].split(",")[0])
+    assert medians["fednpg-cg"] > 0.9999 and medians["admm"] < 0.99, medians
+    assert dq.main([str(tmp_path / "missing")]) == 2
+    assert "not a run directory" in capsys.readouterr().err
