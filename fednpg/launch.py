@@ -63,6 +63,12 @@ def write_params(path: Path, params: dict) -> Path:
     return path
 
 
+def server_timeout(opts: LaunchOptions) -> float:
+    """How long an agent waits for its server: the first round's wait and two phase deadlines
+    (a live server broadcasts at least once per deadline, even when agents do not answer)."""
+    return float(opts.start_timeout_s + 2 * opts.round_timeout_s)
+
+
 def node_params(cfg: RunConfig, out: Path, opts: LaunchOptions) -> tuple[dict, list[dict]]:
     rid = run_id(out)
     server = {k: getattr(cfg.server, k) for k in sorted(SERVER_KEYS)}
@@ -75,7 +81,7 @@ def node_params(cfg: RunConfig, out: Path, opts: LaunchOptions) -> tuple[dict, l
     # from params/server.yaml, or fednpg run --resume) continues instead of starting at round 0
     agent = {k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(cfg.agent).items()}
     agents = [{**agent, "agent_id": i, "seed": cfg.seed, "keys_dir": str(node_keys(out, principal(i))),
-               "run_id": rid,
+               "run_id": rid, "server_timeout_s": server_timeout(opts),
                "state_dir": str(out.resolve() / "agents"), "recorder_node": RECORDER_NODE if opts.record else ""}
               for i in range(cfg.agents)]
     return server, agents

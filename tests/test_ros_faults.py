@@ -17,7 +17,7 @@ apply_large_message_profile()
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String  # noqa: E402
 
 from fednpg.config import from_dict  # noqa: E402
-from fednpg.launch import Federation, LaunchOptions, node_params, prepare, ros_env  # noqa: E402
+from fednpg.launch import Federation, LaunchOptions, node_params, prepare, ros_env, write_params  # noqa: E402
 from fednpg.runs import run_id  # noqa: E402
 from fednpg_server_node import checkpoint  # noqa: E402
 from msgs_adapter import qos  # noqa: E402
@@ -301,3 +301,31 @@ def test_a_monitor_on_the_topics_is_not_taken_for_the_recorder(tmp_path):
         probe.close()
     assert fed.procs["server"].returncode == 0
     assert sorted(audit(out / "traffic").rounds[1].agents) == [0, 1]  # round 1 is in the bag, whole
+
+
+def test_an_agent_whose_server_never_comes_exits_with_the_reason(tmp_path):
+    """A robot restarted after its run finished (the server gone) must not wait for ever: after
+    server_timeout_s with no broadcast naming its registration it exits with a one-line error.
+    A negative timeout is refused at start."""
+    domain = fresh_domain()
+    cfg = from_dict({"env": "Swimmer-v4", "agents": 1, "iterations": 1, "steps": 300})
+    out = tmp_path / "run"
+    prepare(cfg, out)
+    _, (agent_p,) = node_params(cfg, out, LaunchOptions())
+    assert agent_p["server_timeout_s"] > LaunchOptions().round_timeout_s  # a slow round is not a dead server
+    (out / "params").mkdir(exist_ok=True)
+    fed = Federation(out, ros_env(domain))
+    try:
+        for name, timeout in (("agent_0", 2.0), ("agent_neg", -1.0)):
+            fed.start(name, "fednpg_agent_node.node", write_params(out / "params" / f"{name}.yaml",
+                                                                   {**agent_p, "server_timeout_s": timeout}))
+        wait_for(lambda: not fed.alive(), 60, "both agents to exit")
+    finally:
+        fed.stop()
+        fed.clean_shm()
+    for name, message in (("agent_0", "fednpg_agent: error: no broadcast naming agent 0's registration for "),
+                          ("agent_neg", "fednpg_agent: error: server_timeout_s must be non-negative")):
+        log = (out / "logs" / f"{name}.log").read_text()
+        assert fed.procs[name].returncode == 2 and "Traceback" not in log, log
+        assert [line for line in log.splitlines() if "error" in line][-1].startswith(message), log
+    assert "its server is gone or its run has finished" in (out / "logs" / "agent_0.log").read_text()

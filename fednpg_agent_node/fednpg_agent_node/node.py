@@ -53,6 +53,9 @@ NODE_PARAMS = {
     "env_id": ("Swimmer-v4", AGENT_DOCS["env_id"]),
     "state_dir": ("", ParamDoc("directory where the agent saves its state after every reply, to resume "
                                "('': not saved)")),
+    "server_timeout_s": (1800.0, ParamDoc("exit with an error when no broadcast naming this agent's registration "
+                                          "came for this long (its server is gone, or finished before it started); "
+                                          "more than the server's round_timeout_s; 0: wait for ever")),
     **SHARED_PARAMS,
 }
 
@@ -70,6 +73,9 @@ class AgentNode(Node):
                               f"{self.get_fully_qualified_name()} ({p['agent_id']})")
         if seed < 0:
             raise ConfigError(f"seed must be non-negative, got {seed}")
+        if p["server_timeout_s"] < 0:
+            raise ConfigError(f"server_timeout_s must be non-negative (0: wait for ever), got {p['server_timeout_s']}")
+        self.server_timeout_s = p["server_timeout_s"]
         defaults = parameter_defaults(p["env_id"])
         cfg = AgentConfig(env_id=p["env_id"], **declare(self, {k: (v, AGENT_DOCS[k]) for k, v in defaults.items()}))
         refuse_changes(self)
@@ -92,8 +98,10 @@ class AgentNode(Node):
                 "nonce": self.nonce, "algo": self.agent.cfg.algo, "rho": self.agent.cfg.rho}
         self.registration = String(data=self._signed(info))
         self.register.publish(self.registration)
-        self.registered_at = time.monotonic()
+        self.registered_at = self.heard_at = time.monotonic()
         self.done, self.failure = False, None
+        if self.server_timeout_s:
+            self.create_timer(1.0, self._check_server)
         self.answered: tuple[int, str] | None = None  # (round, kind) of the last reply
         self.ignored, self.ignored_at = 0, -1e9       # broadcasts refused (forged, malformed, old), and when
         self.telemetry = Telemetry(self, self._health, hardware_id=f"agent_{agent_id}")
@@ -144,7 +152,7 @@ class AgentNode(Node):
         values = {"agent": self.agent.id, "round": self.agent.heard, "ignored_broadcasts": self.ignored,
                   "last_batch_return": sum(rep.episode_returns) / len(rep.episode_returns)
                   if rep is not None and rep.episode_returns else "n/a",
-                  "state_saved": self.ring is not None}
+                  "state_saved": self.ring is not None, "server_silent_s": round(time.monotonic() - self.heard_at)}
         what = (f"answered {self.answered[1]} of round {self.answered[0]}" if self.answered
                 else "waiting for the server's first broadcast")
         recent = time.monotonic() - self.ignored_at < WARN_S
@@ -161,6 +169,15 @@ class AgentNode(Node):
         if time.monotonic() - self.registered_at >= REREGISTER_S:
             self.register.publish(self.registration)
             self.registered_at = time.monotonic()
+
+    def _check_server(self) -> None:
+        """A robot started after its run finished, or whose server died for good, stops with
+        the reason instead of waiting for ever."""
+        silent = time.monotonic() - self.heard_at
+        if silent > self.server_timeout_s:
+            self.failure, self.done = (f"no broadcast naming agent {self.agent.id}'s registration for {silent:.0f} s "
+                                       f"(server_timeout_s={self.server_timeout_s:g}): its server is gone or "
+                                       f"its run has finished"), True
 
     @guarded
     def _on_status(self, msg: String) -> None:
@@ -187,6 +204,7 @@ class AgentNode(Node):
                                                f"replay from before this agent started)")
                 self._register_again()
                 return
+            self.heard_at = time.monotonic()
             if env.extra.get("done") == "1" and env.round > self.agent.heard:  # an old done is a replay
                 self.get_logger().info(f"server finished after round {env.round - 1}: shutting down")
                 self.done = True
