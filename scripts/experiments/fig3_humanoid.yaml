@@ -7,9 +7,9 @@ description: >-
   explicit H_i would be 4.2 TB per agent per round. cpu budget cuts, hard: 10 iterations
   instead of 3000 and seed 0 only, so the reward curves show the start of training and
   nothing about final rewards; the uplink per agent per round is exact at any length.
-  horizon budget cuts: 100 iterations instead of 3000, seed 0 only (8 agents x 3 algorithms
-  cost about 50 min of one core per 100 iterations), enough to show the start of learning,
-  not final rewards.
+  horizon budget cuts: 300 iterations instead of 3000, seed 0 only (one run costs about
+  20-30 min of one core per 100 iterations, so the three take about 4 h), enough to show
+  learning (1.2M steps), not final rewards.
 base:
   env: Humanoid-v4
   agents: 8
@@ -20,7 +20,7 @@ budgets:
   paper: {iterations: 3000, seeds: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9]}
   cpu: {iterations: 10, seeds: [0]}
   horizon:
-    iterations: 100
+    iterations: 300
     seeds: [0]
 paper:
   source: Figure 3 (b), (d); no table
