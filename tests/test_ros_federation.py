@@ -72,6 +72,38 @@ def test_killed_agent_costs_a_deadline_per_round_and_never_a_stall(tmp_path):
     assert not our_processes(out)
 
 
+@pytest.mark.parametrize("when", ["first round", "later round"])
+def test_a_fleet_below_its_quorum_ends_the_run_with_the_reason_and_its_checkpoint(tmp_path, when):
+    """Quorum 2 of 2: with agent 1 never started, round 1 cannot open; with agent 1 killed after
+    round 1, round 2 cannot close. Either way the server stops after quorum_timeout_s with a
+    one-line error (status 2), instead of re-broadcasting for ever, and the last round's
+    checkpoint is there to resume from."""
+    cfg = from_dict({**SWIMMER_3, "agents": 2, "iterations": 50, "steps": 300, "min_agents": 2})
+    out = tmp_path / "run"
+    prepare(cfg, out)
+    # the first round opens as soon as both agents listen; the test with one waits 1 s for the second
+    opts = LaunchOptions(round_timeout_s=1.0, start_timeout_s=1.0 if when == "first round" else 120.0)
+    server_p, agents_p = node_params(cfg, out, opts)
+    fed = Federation(out, ros_env(fresh_domain()))
+    try:
+        fed.start_nodes({**server_p, "quorum_timeout_s": 3.0}, agents_p if when == "later round" else agents_p[:1])
+        if when == "later round":
+            wait_for(lambda: len(metrics_rows(out)) >= 1, 120, "round 1")
+            os.killpg(fed.procs["agent_1"].pid, signal.SIGKILL)
+        assert fed.procs["server"].wait(timeout=60) == 2
+    finally:
+        fed.stop()
+        fed.clean_shm()
+    done = len(metrics_rows(out))
+    log = (out / "logs" / "server.log").read_text()
+    error = [line for line in log.splitlines() if line.startswith("fednpg_server: error:")]
+    reason = "round 1 could not open" if when == "first round" else f"round {done + 1} has 1 of 2 answers, quorum 2"
+    assert len(error) == 1 and "no quorum for quorum_timeout_s=3 s: " + reason in error[0], log
+    assert f"the checkpoint of round {done} is kept" in error[0] and "Traceback" not in log
+    assert checkpoint.latest(out / "checkpoints") == checkpoint.path_for(out / "checkpoints", done)
+    assert (done == 0) == (when == "first round")
+
+
 def test_an_agent_back_after_missed_rounds_catches_up_its_dual_steps(tmp_path):
     """kill -9 an agent, let two rounds pass without it, start it again: it continues from its
     saved state, asks the server for the y_i and lambda_i it missed, and answers the same round.

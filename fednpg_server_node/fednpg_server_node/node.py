@@ -55,6 +55,10 @@ NODE_PARAMS = {
                                         "changeable at run time, from the next broadcast")),
     "start_timeout_s": (300.0, ParamDoc("the first round waits this long for every agent, then for a quorum; "
                                         "changeable at run time")),
+    "quorum_timeout_s": (3600.0, ParamDoc("stop with an error (status 2; the checkpoints stay, so a restart "
+                                          "resumes) when a round has waited this long for its quorum of "
+                                          "min_agents answers, or the first round this long past "
+                                          "start_timeout_s for a quorum of listening agents; 0: wait for ever")),
     "live_port": (0, ParamDoc("port of a Foxglove live view served by this node (0: none)", 0, 65535)),
     "live_host": ("127.0.0.1", ParamDoc("address the live view listens on")),
     **SHARED_PARAMS,
@@ -72,6 +76,9 @@ class ServerNode(Node):
         self.cfg = ServerConfig(**{k: p[k] for k in SERVER_FIELDS})
         positive("iterations", p["iterations"], integer=True)
         self.iterations = p["iterations"]
+        if p["quorum_timeout_s"] < 0:
+            raise ConfigError(f"quorum_timeout_s must be non-negative (0: wait for ever), got {p['quorum_timeout_s']}")
+        self.quorum_timeout = p["quorum_timeout_s"]
         self.run_dir = Path(p["run_dir"])
         self.recorder_node = p["recorder_node"]
         ck = Path(p["checkpoint"]) if p["checkpoint"] else checkpoint.latest(self.run_dir / "checkpoints")
@@ -97,7 +104,8 @@ class ServerNode(Node):
         self.t_start = time.monotonic()
         self.opened = False      # a round was opened by this process: later ones wait for nobody
         self.last_wait_log = self.t_start
-        self.done = False
+        self.done, self.failure = False, None
+        self.progress_at = self.t_start  # when a round last opened or a phase closed
         self.health = (OK, f"starting: waiting for {len(self.server.agent_ids)} agents", {})
         self.telemetry = Telemetry(self, lambda: self.health, ROUND_NUMBERS)
         self.live = live_view(p["live_port"], p["live_host"])
@@ -256,8 +264,10 @@ class ServerNode(Node):
                 return self._finish()
             ready, why = self._ready()
             if ready:
-                self.opened = True
+                self.opened, self.progress_at = True, time.monotonic()
                 self._broadcast(self.server.open_round())
+            elif self._stalled(self.start_timeout):
+                self._give_up(f"round {self.server.state.round + 1} could not open: {why}")
             else:
                 self._say_waiting(f"open round {self.server.state.round + 1}: {why}")
             return
@@ -268,6 +278,13 @@ class ServerNode(Node):
                               f"{self.deadline - time.monotonic():.0f} s")
             return
         out = self.server.close_phase()
+        if out is None and self._stalled():
+            self._give_up(f"round {self.server.current_round} has {len(self.server.received)} of "
+                          f"{len(self.server.selected)} answers, quorum {self.cfg.min_agents}, no answer from "
+                          f"agent(s) {self.server.missing()}")
+            return
+        if out is not None:
+            self.progress_at = time.monotonic()
         if out is None:
             self._broadcast(self.server.broadcast)
         elif isinstance(out, RoundResult):
@@ -332,6 +349,20 @@ class ServerNode(Node):
         st = self.server.state
         self.status.publish(String(data=status(st.round, sorted(self.registry.by_agent), dict(st.rejected), self.signer,
                                                refused)))
+
+    def _stalled(self, grace_s: float = 0.0) -> bool:
+        """No round opened and no phase closed for quorum_timeout_s (plus ``grace_s``)."""
+        return bool(self.quorum_timeout) and time.monotonic() - self.progress_at > grace_s + self.quorum_timeout
+
+    def _give_up(self, why: str) -> None:
+        """A fleet that cannot reach its quorum ends the run with the reason (main() prints it,
+        status 2), not a re-broadcast for ever; the last complete round's checkpoint stays."""
+        self.recorder.close()
+        if self.live:
+            self.live.close()
+        self.failure = (f"no quorum for quorum_timeout_s={self.quorum_timeout:g} s: {why}; the checkpoint of round "
+                        f"{self.server.state.round} is kept, a restart resumes from it")
+        self.done = True
 
     def _finish(self) -> None:
         """Tell the agents to stop (a final global with done=1), then leave spin()."""
