@@ -22,7 +22,7 @@ SCRIPTS = Path(__file__).resolve().parents[1] / "scripts" / "experiments"
 # one seed: startup dominates; a resume point every round, so a broken run resumes
 SMOKE = ["--iterations-override", "2", "--set", "steps=64", "--set", "checkpoint_every=1", "--seeds", "0"]
 # "About two hours" on 2 cores, two runs at a time. The estimate is 2:22 since Hopper's and
-# Humanoid's costs were re-measured on the cpu runs themselves (docs/RESULTS.md, "The cpu
+# Humanoid's costs were re-measured on the cpu runs themselves (docs/results_cpu_wave1.md, "The cpu
 # budget"): the budget those runs used overshoots two hours, and this bound says by how much
 # at most, so a further change of cost or budget shows.
 CPU_WALL_LIMIT_S = 2.5 * 3600

@@ -4,7 +4,7 @@ description: >-
   per-agent uplink (log scale). "FedNPG" is the exact direction by distributed CG (fednpg-cg,
   CG to tolerance, as in table2_swimmer), so its measured uplink is (1 + CG iterations) x d
   float64 per round, not the (d + d^2) x 8 = 189.6 MB of the explicit-Hessian FedNPG whose
-  curve the paper shows (that figure is the theory line in docs/RESULTS.md). The admm and
+  curve the paper shows (that figure is the theory line in docs/results_cpu_wave1.md). The admm and
   fednpg-cg runs are the very runs of table2_swimmer at N = 8 (same settings, run once).
   cpu budget cuts: 150 iterations instead of 1000, seeds 0-2 instead of 0-9.
   horizon budget: the paper's 1000 iterations, seeds 0-2; FedNPG there is fednpg-cg at 10 CG

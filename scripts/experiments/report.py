@@ -153,7 +153,7 @@ def table2(exp: Experiment, env: str) -> list[str]:
     ns = sorted({c["settings"]["agents"] for c in exp.configs})
     lines = [f"### Table 2, {env}", "",
              "| N | FedNPG, ours | FedNPG, paper | FedNPG-ADMM, ours | FedNPG-ADMM, paper | ADMM with "
-             "Algorithm 1's step, ours | uplink B/agent/round, ADMM | FedNPG-CG |",
+             "Algorithm 1's step, ours | uplink B/agent/round, ADMM | uplink, FedNPG-CG |",
              "|---|---|---|---|---|---|---|---|"]
     for n in ns:
         paper_step = exp.finals(agents=n, algo="admm", step="paper")
