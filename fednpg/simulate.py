@@ -30,7 +30,9 @@ KEEP_RESUME_POINTS = 2
 
 
 def checkpoint_meta(cfg: RunConfig) -> dict:
-    return {"algo": cfg.algo, "env": cfg.env, "agents": list(range(cfg.agents)), "seed": cfg.seed}
+    """What a server checkpoint says about its run; ``act_dim`` locates log_std in theta (metrics' policy_std)."""
+    act_dim = policy_spec(cfg.env, cfg.agent.hidden, cfg.agent.mean_output).act_dim
+    return {"algo": cfg.algo, "env": cfg.env, "agents": list(range(cfg.agents)), "seed": cfg.seed, "act_dim": act_dim}
 
 
 def build(cfg: RunConfig, workers: int = 1) -> tuple[AgentPool, FedServer]:

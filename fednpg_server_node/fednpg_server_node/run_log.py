@@ -18,8 +18,8 @@ from .server import FedServer, RoundResult
 
 COLUMNS = ["round", "wall_time_s", "env_steps", "mean_return", "episodes", "participants",
            "uplink_bytes_per_agent", "downlink_bytes", "step_norm", "alpha", "kl", "kl_round", "gain",
-           "ls_tries", "ls_fraction", "explained_variance", "theta_norm", "saturation", "cg_iterations",
-           "rejected", "skipped"]
+           "ls_tries", "ls_fraction", "explained_variance", "theta_norm", "policy_std", "saturation",
+           "cg_iterations", "rejected", "skipped"]
 
 
 def complete_rows(path: str | Path) -> tuple[list[str], list[dict]]:
@@ -49,6 +49,7 @@ class RunRecorder:
         ``upto`` (those after it are run again from the resume point)."""
         self.out = Path(out)
         self.keep, self.meta = keep_checkpoints, meta
+        self.act_dim = int(meta.get("act_dim", 0))  # 0: a checkpoint from before it was recorded
         (self.out / "checkpoints").mkdir(parents=True, exist_ok=True)
         path = self.out / "metrics.csv"
         previous = []
@@ -80,6 +81,7 @@ class RunRecorder:
             "kl": _num(res.kl), "kl_round": res.kl_round if math.isfinite(res.kl) else "",
             "gain": _num(res.gain), "ls_tries": res.ls_tries, "ls_fraction": _num(res.ls_fraction),
             "explained_variance": _num(res.explained_variance), "theta_norm": repr(float(np.linalg.norm(res.theta))),
+            "policy_std": repr(float(np.exp(res.theta[-self.act_dim:]).mean())) if self.act_dim else "",
             "saturation": _num(res.saturation), "cg_iterations": res.cg_iterations,
             "rejected": sum(server.state.rejected.values()), "skipped": res.skipped,
         }

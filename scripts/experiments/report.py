@@ -186,25 +186,26 @@ def selection(exp: Experiment) -> list[str]:
     return lines + [""]
 
 
+EVIDENCE = (("kl_within_1.5delta", "{:.1%}"), ("kl_max", "{:.3g}"), ("ls_tries_mean", "{:.2f}"),
+            ("no_step_share", "{:.1%}"), ("explained_variance_final", "{:.2f}"), ("theta_norm_final", "{:.1f}"),
+            ("policy_std_final", "{:.3f}"))  # fednpg.diagnostics.step_diagnostics's keys, as printed
+
+
 def evidence(exps: dict[str, Experiment]) -> list[str]:
     """Every configuration's step diagnostics, so a verdict can be traced to its cause."""
     lines = ["### The runs' own evidence", "",
              "Over every round of every seed: the share of steps with KL <= 1.5 delta and the largest, the "
              "line search's mean tries and share of rounds without a step, the critic's final explained "
-             "variance and the final ||theta||.", "",
-             "| experiment | config | seeds | KL <= 1.5 delta | max KL | tries | no step | EV | ||theta|| |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "variance, the final ||theta|| and the policy's final std (mean over action dimensions; '-' for "
+             "runs made before it was recorded).", "",
+             "| experiment | config | seeds | KL <= 1.5 delta | max KL | tries | no step | EV | ||theta|| | std |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for name, exp in exps.items():
         for c in exp.configs:
             s = c.get("steps") or {}
             if not c["seeds"] or all(Path(r).is_symlink() for r in c["runs"]):
                 continue  # not run yet, or another experiment's run, listed there
-            cells = [f"{100 * s['kl_within_1.5delta']:.1f}%" if s.get("kl_within_1.5delta") is not None else "-",
-                     f"{s['kl_max']:.3g}" if s.get("kl_max") is not None else "-",
-                     f"{s['ls_tries_mean']:.2f}" if s.get("ls_tries_mean") is not None else "-",
-                     f"{100 * s['no_step_share']:.1f}%" if s.get("no_step_share") is not None else "-",
-                     f"{s['explained_variance_final']:.2f}" if s.get("explained_variance_final") is not None else "-",
-                     f"{s['theta_norm_final']:.1f}" if s.get("theta_norm_final") is not None else "-"]
+            cells = [fmt.format(s[key]) if s.get(key) is not None else "-" for key, fmt in EVIDENCE]
             lines.append(f"| {name} | {c['config']} | {len(c['seeds'])} | " + " | ".join(cells) + " |")
     return lines + [""]
 
