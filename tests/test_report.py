@@ -66,3 +66,17 @@ def test_missing_runs_are_a_one_line_error(tmp_path, capsys):
     assert rp.main(["--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert "no runs under" in err and err.count("\n") == 1
+
+
+def test_a_point_the_budget_refines_is_found_by_the_values_the_report_asks_for():
+    """The cpu and paper budgets run FedNPG with cg_iters=100 in the grid: the report's
+    FedNPG columns and verdicts must find those runs, not say "not run yet"."""
+    exp = rp.Experiment({"configs": [
+        _config({"agents": 8, "algo": "admm"}, [124.0, 126.0]),
+        _config({"agents": 8, "algo": "fednpg-cg", "cg_iters": 100}, [121.0, 123.0], {"mean": 124.8, "std": 2.4}),
+    ]})
+    assert exp.finals(agents=8, algo="fednpg-cg").values == (121.0, 123.0)
+    assert exp.paper(agents=8, algo="fednpg-cg") == "124.8 ± 2.4"
+    assert exp.config(agents=8, algo="admm", step="paper") is None  # a point the budget does not run
+    assert rp.table2(exp, "Swimmer-v4")[-2].startswith("| 8 | 122.0 ± 1.4 (2 seeds) | 124.8 ± 2.4 |")
+

@@ -132,7 +132,16 @@ class Experiment:
         self.configs = summary["configs"]
 
     def config(self, **point: Any) -> dict[str, Any] | None:
-        return next((c for c in self.configs if c["settings"] == point), None)
+        """The configuration of exactly these grid values, else the one that refines them (the
+        cpu and paper budgets run FedNPG as ``algo: fednpg-cg, cg_iters: 100``); None if none."""
+        exact = [c for c in self.configs if c["settings"] == point]
+        if exact:
+            return exact[0]
+        wider = [c for c in self.configs if all(k in c["settings"] and c["settings"][k] == v for k, v in point.items())]
+        if len(wider) > 1:
+            raise ConfigError(f"{point} matches {len(wider)} configurations: "
+                              f"{', '.join(c['config'] for c in wider)}")
+        return wider[0] if wider else None
 
     def finals(self, **point: Any) -> Finals:
         c = self.config(**point)
