@@ -80,3 +80,12 @@ def test_a_point_the_budget_refines_is_found_by_the_values_the_report_asks_for()
     assert exp.config(agents=8, algo="admm", step="paper") is None  # a point the budget does not run
     assert rp.table2(exp, "Swimmer-v4")[-2].startswith("| 8 | 122.0 ± 1.4 (2 seeds) | 124.8 ± 2.4 |")
 
+
+def test_selection_drop_gives_no_verdict_when_the_full_reward_is_not_positive():
+    """1 - part/full flips sign for a negative full reward: -20 against -10 is no 100% gain."""
+    assert rp.selection_drop(F((-20.0, -20.0)), F((-10.0, -10.0))).startswith("no verdict")
+    assert rp.selection_drop(F((5.0, 5.0)), F((0.0, 0.0))).startswith("no verdict")
+    assert rp.selection_drop(F((-5.0, -5.0)), F((100.0, 100.0))).startswith("no: +105.0% drop")
+    exp = rp.Experiment({"configs": [_config({"fraction": 1.0}, [-10.0, -10.0]),
+                                     _config({"fraction": 0.5}, [-20.0, -20.0])]})
+    assert rp.selection(exp)[-2].endswith("| - |")

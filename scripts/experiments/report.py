@@ -17,7 +17,8 @@ stated rule, not the reader's eye. The rules:
 - *N = 8 above N = 1*, *NPG above FedPPO*: Welch's 95% interval of the difference of the
   means lies above 0 (``yes``); a higher mean whose interval holds 0 is ``higher, not
   significant``.
-- *Selection drop < 6%*: 1 - mean(fraction) / mean(100%), on the means over seeds.
+- *Selection drop < 6%*: 1 - mean(fraction) / mean(100%), on the means over seeds (no verdict
+  when mean(100%) is not positive).
 - Targets: our N = 8 ADMM against the paper's Table 2 mean.
 
 A comparison needs two seeds a side; with fewer it says so instead of giving a verdict.
@@ -109,6 +110,8 @@ def selection_drop(part: Finals, full: Finals) -> str:
     """Verdict on 'selecting a fraction of the agents costs less than 6%'."""
     if not part.n or not full.n:
         return "not run yet"
+    if full.mean <= 0:  # a relative drop means nothing there: -20 against -10 would be a "-100% drop"
+        return f"no verdict, the 100% reward is not positive: {part} against {full}"
     drop = 1 - part.mean / full.mean
     seeds = "" if min(part.n, full.n) > 1 else " (1 seed: no spread, a first look only)"
     verdict = "yes" if drop < SELECTION_LIMIT else "no"
@@ -189,8 +192,8 @@ def selection(exp: Experiment) -> list[str]:
              "| agents per round | final reward, ours | change vs 100% |", "|---|---|---|"]
     for c in exp.configs:
         f = exp.finals(**c["settings"])
-        change = f"{100 * (f.mean / full.mean - 1):+.1f}%" if f.n and full.n and c["settings"]["fraction"] != 1.0 \
-            else "-"
+        change = f"{100 * (f.mean / full.mean - 1):+.1f}%" if f.n and full.n and full.mean > 0 \
+            and c["settings"]["fraction"] != 1.0 else "-"
         lines.append(f"| {c['settings']['fraction']:.0%} | {f} | {change} |")
     return lines + [""]
 
