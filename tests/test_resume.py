@@ -91,6 +91,28 @@ def test_a_state_file_of_an_older_version_still_resumes_bit_for_bit(tmp_path):
     assert all(np.array_equal(r.theta, g.theta) and r.kl == g.kl for r, g in zip(ref, got, strict=True))
 
 
+def test_an_older_state_of_an_agent_left_out_of_its_last_round_keeps_the_broadcast_it_took(tmp_path):
+    """Under agent selection an agent left out of round k took round k's global (its dual step)
+    without a local step: its round is older than the broadcast it took. A state file from
+    before 'heard' existed must still refuse a replay of that global, which would take the dual
+    step twice: ADMM's own state says which global it took."""
+    cfg = from_dict({**SMALL, "agents": 4, "fraction": 0.5, "algo": "admm", "iterations": 6})
+    pool, server = build(cfg)
+    for _ in range(6):
+        res = run_round(pool, server)
+        out = [a for a in pool.agents if a.id not in res.participants and a.round >= 0]
+        if out:
+            break
+    assert out, "no agent was left out of a round after its first local step"
+    agent = out[0]
+    assert agent.round < agent.heard == res.round
+    path = _legacy_save(tmp_path / "agent.npz", agent.state())
+    pool2, _ = build(cfg)
+    fresh = next(a for a in pool2.agents if a.id == agent.id)
+    fresh.restore(state_io.load(path))
+    assert (fresh.round, fresh.heard) == (agent.round, agent.heard)
+
+
 def test_a_state_file_of_another_agent_is_refused(tmp_path):
     pool, _ = build(from_dict({**SMALL, "iterations": 1}))
     path = state_io.save(tmp_path / "a.npz", pool.agents[0].state())

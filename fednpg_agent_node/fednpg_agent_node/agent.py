@@ -100,8 +100,7 @@ class FedAgent:
             self.problem = None if b is None else LocalProblem(self.policy, b["theta"], b["obs"], b["act"], b["adv"],
                                                                self.cfg.damping)
             self._direction = st["direction"]
-            # states from before d46aeab have no "heard": all were taken between rounds, where it is the round
-            self.round, self.heard = int(st["round"]), int(st.get("heard", st["round"]))
+            self.round, self.heard = int(st["round"]), int(st["heard"]) if "heard" in st else _legacy_heard(st)
             self._replies, self.report = {}, None
             self._held = None
         except (KeyError, TypeError, ValueError) as err:
@@ -226,6 +225,14 @@ def limit_threads(n: int = 1) -> None:
     """
     torch.set_num_threads(n)
     threadpool_limits(n)
+
+
+def _legacy_heard(st: dict) -> int:
+    """The newest global a state from before d46aeab (no "heard") had taken. Taken between rounds,
+    so at least its round; but an agent left out of its last rounds (agent selection) took their
+    globals without a local step, and ADMM's own state says which one it took last."""
+    strategy = st["strategy"]
+    return max(int(st["round"]), int(strategy.get("heard", -1)) if isinstance(strategy, dict) else -1)
 
 
 def _key(msg: Envelope) -> tuple:
