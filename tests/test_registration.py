@@ -192,3 +192,60 @@ def test_a_keyless_flood_of_unknown_ids_is_told_once_a_second():
         register(n, 9, nonce, listening=False)
     assert len(n.status.sent) == 1 and "unknown agent: agent 9" in n.status.sent[0].data
     assert n.server.state.rejected["unknown agent"] == len(NONCES)
+
+
+# ---- the agent node's wait for its server (server_timeout_s), without DDS -----------------
+class FakeAgent:
+    """What the agent node asks of its FedAgent here: a global older than the newest taken is refused."""
+
+    def __init__(self, heard: int):
+        self.id, self.heard, self.changed, self.report = 0, heard, False, None
+
+    def handle(self, env):
+        from msgs_adapter.envelope import EnvelopeError
+        if env.kind == "global" and env.round <= self.heard:
+            raise EnvelopeError(f"global of round {env.round}, but this agent has taken round {self.heard}'s")
+        if env.kind == "global":
+            self.heard = env.round
+        return None
+
+
+def agent_node(heard: int, server_timeout_s: float = 100.0):
+    """An AgentNode (agent 0, registration NONCES[0]) with every ROS call faked, silent for 50 s."""
+    pytest.importorskip("rclpy")
+    import time
+
+    from fednpg_agent_node.node import AgentNode
+    from msgs_adapter.throttle import RateLimitedLog
+    from std_msgs.msg import String
+
+    n = AgentNode.__new__(AgentNode)
+    n.log = []
+    logger = types.SimpleNamespace(info=n.log.append, warning=n.log.append, error=n.log.append)
+    n.get_logger = lambda: logger
+    n.verifier, n.nonce, n.agent, n.restored, n.ring = None, NONCES[0], FakeAgent(heard), True, None
+    n.ignored, n.ignored_at, n.throttled, n.done, n.failure = 0, -1e9, RateLimitedLog(n.log.append), False, None
+    n.register, n.registration, n.registered_at = Pub(), String(data="{}"), time.monotonic()
+    n.server_timeout_s = server_timeout_s
+    n.heard_at = time.monotonic() - 50.0
+    return n
+
+
+def broadcast(rnd: int, kind: str = "global", **extra):
+    from msgs_adapter.codec import to_msg
+    rows = [np.zeros(4), np.zeros(4)] if kind == "global" else [np.zeros(4)]
+    return to_msg(acknowledged(make(kind, "admm", rnd, rows, **extra), f"0:{NONCES[0]}"))
+
+
+def test_a_replayed_broadcast_of_an_older_round_keeps_no_dead_server_agent_waiting():
+    """A validly signed broadcast recorded while this agent ran names its registration; replayed
+    after the server died, one of an older round than the newest the agent took (which it
+    refuses) must not count as the server being alive, or the agent would wait for ever."""
+    n = agent_node(heard=5)
+    before = n.heard_at
+    for rnd in (3, 4):
+        n._on_global(broadcast(rnd))
+        n._on_global(broadcast(rnd, "probe"))
+    assert n.heard_at == before and n.ignored == 2
+    n._on_global(broadcast(5, "probe"))  # the open round's phase, re-sent: the server is alive
+    assert n.heard_at > before

@@ -204,7 +204,8 @@ class AgentNode(Node):
                                                f"replay from before this agent started)")
                 self._register_again()
                 return
-            self.heard_at = time.monotonic()
+            if env.round >= self.agent.heard:  # a replay of an older round (refused below) is no sign of life
+                self.heard_at = time.monotonic()
             if env.extra.get("done") == "1" and env.round > self.agent.heard:  # an old done is a replay
                 self.get_logger().info(f"server finished after round {env.round - 1}: shutting down")
                 self.done = True
