@@ -93,6 +93,7 @@ def server_node(signer=None):
     n.registry, n.update_topics, n.resent_for, n.matched, n.published_ack = Reg(), set(), set(), 0, ""
     n.absent = set()
     n.told_unknown = -1e9
+    n.deadline = 0.0
     from msgs_adapter.throttle import RateLimitedLog
     n.throttled = RateLimitedLog(n.log.append)
     n.signer, n.verifier = signer, None
@@ -227,7 +228,7 @@ def agent_node(heard: int, server_timeout_s: float = 100.0):
     n.ignored, n.ignored_at, n.throttled, n.done, n.failure = 0, -1e9, RateLimitedLog(n.log.append), False, None
     n.register, n.registration, n.registered_at = Pub(), String(data="{}"), time.monotonic()
     n.server_timeout_s = server_timeout_s
-    n.heard_at = time.monotonic() - 50.0
+    n.heard_at, n.server_wait_s = time.monotonic() - 50.0, 0.0
     return n
 
 
@@ -249,3 +250,41 @@ def test_a_replayed_broadcast_of_an_older_round_keeps_no_dead_server_agent_waiti
     assert n.heard_at == before and n.ignored == 2
     n._on_global(broadcast(5, "probe"))  # the open round's phase, re-sent: the server is alive
     assert n.heard_at > before
+
+
+def test_every_broadcast_announces_its_phase_deadline_as_ros2_param_set_left_it():
+    """round_timeout_s can be raised at run time (ros2 param set): the agents, started with a
+    server_timeout_s made for the old value, learn the new deadline from each broadcast."""
+    from msgs_adapter.codec import from_msg
+    n = server_node()
+    register(n, 0, NONCES[0])
+    n._broadcast(n.server.open_round())
+    assert from_msg(n.pub.sent[-1]).extra["wait"] == "600"
+    n.get_parameter = lambda name: types.SimpleNamespace(value=3600.0)
+    n._publish(n.server.resend())                   # a re-send in the same phase: the new value
+    assert from_msg(n.pub.sent[-1]).extra["wait"] == "3600"
+    n._broadcast(n.server.broadcast)
+    n.get_parameter = lambda name: types.SimpleNamespace(value=60.0)
+    n._publish(n.server.resend())                   # lowered: this phase's deadline still holds
+    assert int(from_msg(n.pub.sent[-1]).extra["wait"]) >= 3599
+
+
+def test_an_agent_waits_for_twice_the_deadline_its_server_announces_if_longer():
+    """Launched with server_timeout_s = 100, the agent does not take a server that announced a
+    3600 s phase for gone after 150 s of silence; after a 10 s phase it does."""
+    import time
+    n = agent_node(heard=0)
+    n._on_global(broadcast(1, wait="3600"))
+    n.heard_at -= 150.0
+    n._check_server()
+    assert not n.done
+    n._on_global(broadcast(1, "probe", wait="10"))
+    n.heard_at = time.monotonic() - 150.0
+    n._check_server()
+    assert n.done and n.failure.startswith("no broadcast naming agent 0's registration for 150 s")
+    for bad in ("nan", "inf", "-5", "x"):           # a broken label falls back to server_timeout_s
+        n = agent_node(heard=0)
+        n._on_global(broadcast(1, wait=bad))
+        n.heard_at -= 150.0
+        n._check_server()
+        assert n.done, bad

@@ -33,7 +33,7 @@ from msgs_adapter.envelope import EnvelopeError  # noqa: E402
 from msgs_adapter.checks import ParamDoc  # noqa: E402
 from msgs_adapter.node_main import SHARED_PARAMS, guarded, keys, run_node, subscriber_nodes  # noqa: E402
 from msgs_adapter.params import declare, peek, refuse_changes  # noqa: E402
-from msgs_adapter.registration import answers  # noqa: E402
+from msgs_adapter.registration import announced_wait, answers  # noqa: E402
 from msgs_adapter.signing import SERVER, principal  # noqa: E402
 from msgs_adapter.status import refusal  # noqa: E402
 from msgs_adapter.telemetry import OK, WARN, Telemetry  # noqa: E402
@@ -54,8 +54,10 @@ NODE_PARAMS = {
     "state_dir": ("", ParamDoc("directory where the agent saves its state after every reply, to resume "
                                "('': not saved)")),
     "server_timeout_s": (1800.0, ParamDoc("exit with an error when no broadcast naming this agent's registration "
-                                          "came for this long (its server is gone, or finished before it started); "
-                                          "more than the server's round_timeout_s; 0: wait for ever")),
+                                          "came for this long (its server is gone, or finished before it started), "
+                                          "or for twice the phase deadline the last broadcast announced if longer "
+                                          "(round_timeout_s raised at run time); more than the server's "
+                                          "start_timeout_s and round_timeout_s; 0: wait for ever")),
     **SHARED_PARAMS,
 }
 
@@ -99,6 +101,7 @@ class AgentNode(Node):
         self.registration = String(data=self._signed(info))
         self.register.publish(self.registration)
         self.registered_at = self.heard_at = time.monotonic()
+        self.server_wait_s = 0.0  # the phase deadline the server's last broadcast announced
         self.done, self.failure = False, None
         if self.server_timeout_s:
             self.create_timer(1.0, self._check_server)
@@ -174,10 +177,10 @@ class AgentNode(Node):
         """A robot started after its run finished, or whose server died for good, stops with
         the reason instead of waiting for ever."""
         silent = time.monotonic() - self.heard_at
-        if silent > self.server_timeout_s:
+        if silent > max(self.server_timeout_s, 2 * self.server_wait_s):
             self.failure, self.done = (f"no broadcast naming agent {self.agent.id}'s registration for {silent:.0f} s "
-                                       f"(server_timeout_s={self.server_timeout_s:g}): its server is gone or "
-                                       f"its run has finished"), True
+                                       f"(server_timeout_s={self.server_timeout_s:g}, last phase deadline announced "
+                                       f"{self.server_wait_s:g} s): its server is gone or its run has finished"), True
 
     @guarded
     def _on_status(self, msg: String) -> None:
@@ -205,7 +208,7 @@ class AgentNode(Node):
                 self._register_again()
                 return
             if env.round >= self.agent.heard:  # a replay of an older round (refused below) is no sign of life
-                self.heard_at = time.monotonic()
+                self.heard_at, self.server_wait_s = time.monotonic(), announced_wait(env)
             if env.extra.get("done") == "1" and env.round > self.agent.heard:  # an old done is a replay
                 self.get_logger().info(f"server finished after round {env.round - 1}: shutting down")
                 self.done = True

@@ -285,9 +285,12 @@ class ServerNode(Node):
         self.deadline = time.monotonic() + self.timeout
 
     def _publish(self, env) -> None:
-        """Every broadcast names the registrations it answers (``registration``), under the signature."""
+        """Every broadcast names the registrations it answers (``registration``) and its phase's
+        deadline (an agent waits for twice that, if longer than its server_timeout_s), under the
+        signature."""
         self.published_ack = self.registry.ack()
         env = registration.acknowledged(env, self.published_ack)
+        env = registration.announcing(env, max(self.timeout, self.deadline - time.monotonic()))
         self.pub.publish(to_msg(self.signer.sign(env) if self.signer else env))
         self.matched = self.pub.get_subscription_count()
 

@@ -31,6 +31,7 @@ from typing import NamedTuple
 from .envelope import Envelope
 
 ACK = "reg"  # label key of a broadcast: agent:nonce of every registration it answers
+WAIT = "wait"  # label key of a broadcast: seconds to its phase's deadline (round_timeout_s, changeable live)
 HELD = 3     # nonces named per agent: its newest registrations heard
 NONCE = re.compile(r"[0-9a-f]{16}")  # secrets.token_hex(8), as the agent node makes it
 MAX_CHARS = 4096  # a registration longer than this is not read (an honest one is a few hundred)
@@ -110,6 +111,21 @@ def _pair(agent: int, nonce: str) -> str:
 def acknowledged(env: Envelope, ack: str) -> Envelope:
     """``env`` naming the registrations ``ack`` (before it is signed)."""
     return dataclasses.replace(env, extra={**env.extra, ACK: ack}) if ack else env
+
+
+def announcing(env: Envelope, wait_s: float) -> Envelope:
+    """``env`` saying that its phase's deadline is ``wait_s`` away (before it is signed): by
+    then the server broadcasts again, the phase re-sent or the next one."""
+    return dataclasses.replace(env, extra={**env.extra, WAIT: str(math.ceil(wait_s))})
+
+
+def announced_wait(env: Envelope) -> float:
+    """The deadline a broadcast announces, in seconds; 0 if it announces none (or no finite one)."""
+    try:
+        wait = float(env.extra.get(WAIT, "0"))
+    except ValueError:
+        return 0.0
+    return wait if math.isfinite(wait) and wait > 0 else 0.0
 
 
 def answers(env: Envelope, agent: int, nonce: str) -> bool:
