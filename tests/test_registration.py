@@ -93,6 +93,7 @@ def server_node(signer=None):
     n.registry, n.update_topics, n.resent_for, n.matched, n.published_ack = Reg(), set(), set(), 0, ""
     n.absent = set()
     n.told_unknown = -1e9
+    n.deadline = 0.0
     from msgs_adapter.throttle import RateLimitedLog
     n.throttled = RateLimitedLog(n.log.append)
     n.signer, n.verifier = signer, None
@@ -192,3 +193,98 @@ def test_a_keyless_flood_of_unknown_ids_is_told_once_a_second():
         register(n, 9, nonce, listening=False)
     assert len(n.status.sent) == 1 and "unknown agent: agent 9" in n.status.sent[0].data
     assert n.server.state.rejected["unknown agent"] == len(NONCES)
+
+
+# ---- the agent node's wait for its server (server_timeout_s), without DDS -----------------
+class FakeAgent:
+    """What the agent node asks of its FedAgent here: a global older than the newest taken is refused."""
+
+    def __init__(self, heard: int):
+        self.id, self.heard, self.changed, self.report = 0, heard, False, None
+
+    def handle(self, env):
+        from msgs_adapter.envelope import EnvelopeError
+        if env.kind == "global" and env.round <= self.heard:
+            raise EnvelopeError(f"global of round {env.round}, but this agent has taken round {self.heard}'s")
+        if env.kind == "global":
+            self.heard = env.round
+        return None
+
+
+def agent_node(heard: int, server_timeout_s: float = 100.0):
+    """An AgentNode (agent 0, registration NONCES[0]) with every ROS call faked, silent for 50 s."""
+    pytest.importorskip("rclpy")
+    import time
+
+    from fednpg_agent_node.node import AgentNode
+    from msgs_adapter.throttle import RateLimitedLog
+    from std_msgs.msg import String
+
+    n = AgentNode.__new__(AgentNode)
+    n.log = []
+    logger = types.SimpleNamespace(info=n.log.append, warning=n.log.append, error=n.log.append)
+    n.get_logger = lambda: logger
+    n.verifier, n.nonce, n.agent, n.restored, n.ring = None, NONCES[0], FakeAgent(heard), True, None
+    n.ignored, n.ignored_at, n.throttled, n.done, n.failure = 0, -1e9, RateLimitedLog(n.log.append), False, None
+    n.register, n.registration, n.registered_at = Pub(), String(data="{}"), time.monotonic()
+    n.server_timeout_s = server_timeout_s
+    n.heard_at, n.server_wait_s = time.monotonic() - 50.0, 0.0
+    return n
+
+
+def broadcast(rnd: int, kind: str = "global", **extra):
+    from msgs_adapter.codec import to_msg
+    rows = [np.zeros(4), np.zeros(4)] if kind == "global" else [np.zeros(4)]
+    return to_msg(acknowledged(make(kind, "admm", rnd, rows, **extra), f"0:{NONCES[0]}"))
+
+
+def test_a_replayed_broadcast_of_an_older_round_keeps_no_dead_server_agent_waiting():
+    """A validly signed broadcast recorded while this agent ran names its registration; replayed
+    after the server died, one of an older round than the newest the agent took (which it
+    refuses) must not count as the server being alive, or the agent would wait for ever."""
+    n = agent_node(heard=5)
+    before = n.heard_at
+    for rnd in (3, 4):
+        n._on_global(broadcast(rnd))
+        n._on_global(broadcast(rnd, "probe"))
+    assert n.heard_at == before and n.ignored == 2
+    n._on_global(broadcast(5, "probe"))  # the open round's phase, re-sent: the server is alive
+    assert n.heard_at > before
+
+
+def test_every_broadcast_announces_its_phase_deadline_as_ros2_param_set_left_it():
+    """round_timeout_s can be raised at run time (ros2 param set): the agents, started with a
+    server_timeout_s made for the old value, learn the new deadline from each broadcast."""
+    from msgs_adapter.codec import from_msg
+    n = server_node()
+    register(n, 0, NONCES[0])
+    n._broadcast(n.server.open_round())
+    assert from_msg(n.pub.sent[-1]).extra["wait"] == "600"
+    n.get_parameter = lambda name: types.SimpleNamespace(value=3600.0)
+    n._publish(n.server.resend())                   # a re-send in the same phase: the new value
+    assert from_msg(n.pub.sent[-1]).extra["wait"] == "3600"
+    n._broadcast(n.server.broadcast)
+    n.get_parameter = lambda name: types.SimpleNamespace(value=60.0)
+    n._publish(n.server.resend())                   # lowered: this phase's deadline still holds
+    assert int(from_msg(n.pub.sent[-1]).extra["wait"]) >= 3599
+
+
+def test_an_agent_waits_for_twice_the_deadline_its_server_announces_if_longer():
+    """Launched with server_timeout_s = 100, the agent does not take a server that announced a
+    3600 s phase for gone after 150 s of silence; after a 10 s phase it does."""
+    import time
+    n = agent_node(heard=0)
+    n._on_global(broadcast(1, wait="3600"))
+    n.heard_at -= 150.0
+    n._check_server()
+    assert not n.done
+    n._on_global(broadcast(1, "probe", wait="10"))
+    n.heard_at = time.monotonic() - 150.0
+    n._check_server()
+    assert n.done and n.failure.startswith("no broadcast naming agent 0's registration for 150 s")
+    for bad in ("nan", "inf", "-5", "x"):           # a broken label falls back to server_timeout_s
+        n = agent_node(heard=0)
+        n._on_global(broadcast(1, wait=bad))
+        n.heard_at -= 150.0
+        n._check_server()
+        assert n.done, bad
