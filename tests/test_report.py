@@ -38,7 +38,7 @@ def test_selection_drop_limit_is_six_percent():
     full = F((100.0, 100.0))
     assert rp.selection_drop(F((95.0, 95.0)), full).startswith("yes: +5.0% drop")
     assert rp.selection_drop(F((93.0, 93.0)), full).startswith("no: +7.0% drop")
-    assert "1 seed" in rp.selection_drop(F((99.0,)), full)
+    assert rp.selection_drop(F((99.0,)), full).startswith("no verdict")
 
 
 def test_target_says_by_how_much_it_falls_short():

@@ -12,7 +12,8 @@ one measures on the participants' batches, with g = mean g_i and H = mean (H_i +
   (1 for the exact NPG direction, whatever y's length; the step rule only sets the length);
 - cos(y, x*), the plain angle.
 
-One line per round, then the medians.
+One line per round, then the medians. Under agent selection y also holds the left-out agents'
+last y_i, while g and H are the participants': the measure is then against this round's data.
 """
 from __future__ import annotations
 

@@ -108,17 +108,16 @@ def within_spread(admm: Finals, fednpg: Finals) -> str:
 
 def selection_drop(part: Finals, full: Finals) -> str:
     """Verdict on 'selecting a fraction of the agents costs less than 6%'."""
-    if not part.n or not full.n:
-        return "not run yet"
+    if part.n < 2 or full.n < 2:
+        return too_few(part, full)
     if full.mean <= 0:  # a relative drop means nothing there: -20 against -10 would be a "-100% drop"
         return f"no verdict, the 100% reward is not positive: {part} against {full}"
     drop = 1 - part.mean / full.mean
-    seeds = "" if min(part.n, full.n) > 1 else " (1 seed: no spread, a first look only)"
-    verdict = "yes" if drop < SELECTION_LIMIT else "no"
-    return f"{verdict}: {100 * drop:+.1f}% drop{seeds}"
+    return f"{'yes' if drop < SELECTION_LIMIT else 'no'}: {100 * drop:+.1f}% drop"
 
 
 def target(ours: Finals, paper: float) -> str:
+    """Our mean against the paper's Table 2 value: met, or short by how much (one seed says so)."""
     if not ours.n:
         return "not run yet"
     gap = ours.mean / paper - 1
