@@ -109,4 +109,46 @@ def plot_runs(runs: list[Path], out: Path | None = None) -> list[Path]:
         fig.savefig(out / name, dpi=120)
         plt.close(fig)
         paths.append(out / name)
-    return paths
+    return [*paths, plot_diagnostics(groups, out / "diagnostics.png")]
+
+
+# metrics.csv columns that show a learner going wrong before the return does (docs/algorithm.md)
+DIAGNOSTICS = (("kl", "KL of each step"), ("explained_variance", "critic's explained variance"),
+               ("theta_norm", "||theta||"), ("policy_std", "policy std, mean over actions"))
+
+
+def plot_diagnostics(groups: dict[str, list[Path]], path: Path) -> Path:
+    """The runs' own evidence per round, mean and 95% band over seeds: the step's KL against
+    delta and 1.5 delta, the critic, the weights, the policy's noise. A column a run did not
+    record (older runs have no policy_std) leaves its panel without that curve."""
+    fig, axes = plt.subplots(2, 2, figsize=(10, 6.4), sharex=True)
+    drawn: set[str] = set()
+    for i, (label, members) in enumerate(groups.items()):
+        metrics = [read_metrics(r) for r in members]
+        color = f"C{i}"
+        for ax, (key, _) in zip(axes.flat, DIAGNOSTICS, strict=True):
+            curves = [m[key] for m in metrics if key in m and np.isfinite(m[key]).any()]
+            if len(curves) < len(metrics):
+                continue
+            mean, lo, hi = band(curves)
+            x = metrics[0]["round"][:len(mean)]
+            ax.plot(x, mean, color=color, lw=0.8, label=label)
+            ax.fill_between(x, lo, hi, color=color, alpha=0.2)
+            drawn.add(key)
+    delta = read_config(next(iter(groups.values()))[0]).server.delta
+    for factor, style in ((1.0, "--"), (1.5, ":")):
+        axes[0, 0].axhline(factor * delta, color="k", ls=style, lw=0.8, label=f"{factor:g} delta")
+    axes[0, 0].set_yscale("log")
+    for ax, (key, title) in zip(axes.flat, DIAGNOSTICS, strict=True):
+        ax.set_title(title, fontsize=10)
+        ax.grid(alpha=0.3)
+        if key not in drawn:
+            ax.text(0.5, 0.5, "not recorded by these runs", ha="center", transform=ax.transAxes, color="0.4")
+    for ax in axes[1]:
+        ax.set_xlabel("iteration")
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 3), fontsize=7)
+    fig.tight_layout(rect=(0, 0.04 * (1 + len(labels) // 3), 1, 1))
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

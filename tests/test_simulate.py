@@ -50,7 +50,7 @@ def test_run_directory_contents(tmp_path):
                                                                        "round_000003.npz"]
     assert sorted(p.name for p in (run / "checkpoints" / "resume").iterdir()) == ["round_000003"]
     assert main(["plot", str(run)]) == 0
-    assert (run / "plots" / "rewards.png").stat().st_size > 1000
+    assert all((run / "plots" / f"{name}.png").stat().st_size > 1000 for name in ("rewards", "diagnostics"))
     # policy_std is the mean of exp(log_std), theta's last act_dim (Swimmer: 2) entries, and it moves
     thetas = [checkpoint.load(checkpoint.path_for(run / "checkpoints", k))[0].theta for k in (2, 3)]
     assert [float(r["policy_std"]) for r in metrics[1:]] == [float(np.exp(t[-2:]).mean()) for t in thetas]
