@@ -176,3 +176,14 @@ def test_a_runs_config_yaml_is_a_config(tmp_path):
                  "--out", str(tmp_path / "b"), "--quiet", "--workers", "1"]) == 0
     a, b = rows(tmp_path / "a"), rows(tmp_path / "b")
     assert len(b) == 3 and b[:2] == a
+
+
+def test_every_round_0_checkpoint_locates_log_std_for_policy_std(tmp_path):
+    """The fednpg_init command (and the ros2 launch file, which call write_initial_checkpoint
+    without act_dim in their meta) write a round-0 checkpoint from which the ROS server can
+    still record policy_std: act_dim comes from the policy, not the caller."""
+    from fednpg_agent_node.initial import main as init_main
+
+    path = tmp_path / "round_000000.npz"
+    assert init_main(["--out", str(path), "--env", "Swimmer-v4", "--hidden", "8,8", "--agents", "2"]) == 0
+    assert checkpoint.load(path)[1]["act_dim"] == 2

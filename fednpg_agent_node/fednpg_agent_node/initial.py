@@ -16,9 +16,11 @@ from .agent import policy_spec
 
 def write_initial_checkpoint(path: str | Path, env_id: str, hidden: tuple[int, ...], seed: int,
                              server: ServerConfig, agents: list[int], meta: dict) -> Path:
+    """``act_dim`` goes into the meta whatever the caller's says: it locates log_std in theta,
+    for the server's policy_std column (the model-agnostic server cannot know it)."""
     spec = policy_spec(env_id, hidden)
     state = FedServer.fresh(server, agents, spec.init_theta(seed), spec.obs_dim).state
-    return checkpoint.save(path, state, {**meta, "agents": agents})
+    return checkpoint.save(path, state, {**meta, "agents": agents, "act_dim": spec.act_dim})
 
 
 def main(argv: list[str] | None = None) -> int:
