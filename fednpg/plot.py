@@ -146,7 +146,12 @@ def plot_diagnostics(groups: dict[str, list[Path]], path: Path) -> Path:
             ax.text(0.5, 0.5, "not recorded by these runs", ha="center", transform=ax.transAxes, color="0.4")
     for ax in axes[1]:
         ax.set_xlabel("iteration")
-    handles, labels = axes[0, 0].get_legend_handles_labels()
+    legend = {}  # every group, also one drawn only in some panels (its KL not recorded), then the deltas
+    for ax in axes.flat:
+        for handle, name in zip(*ax.get_legend_handles_labels()):
+            legend.setdefault(name, handle)
+    labels = [name for name in groups if name in legend] + [name for name in legend if name not in groups]
+    handles = [legend[name] for name in labels]
     fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 3), fontsize=7)
     fig.tight_layout(rect=(0, 0.04 * (1 + len(labels) // 3), 1, 1))
     fig.savefig(path, dpi=120)

@@ -1,0 +1,38 @@
+"""fednpg plot's diagnostics figure on runs that differ: labels and the trust region."""
+from __future__ import annotations
+
+import csv
+
+import matplotlib.pyplot as plt
+
+from fednpg import plot
+from fednpg.config import from_dict
+from fednpg.runs import write_config
+from fednpg_server_node.run_log import COLUMNS
+
+
+def fake_run(path, kl, rounds=4, **settings):
+    write_config(path, from_dict({"env": "Swimmer-v4", "agents": 2, "iterations": rounds, **settings}))
+    with open(path / "metrics.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, COLUMNS, restval="")
+        w.writeheader()
+        w.writerows({"round": r, "mean_return": 1.0, "uplink_bytes_per_agent": 100, "kl": kl,
+                     "explained_variance": 0.5, "theta_norm": 12.0} for r in range(1, rounds + 1))
+    return path
+
+
+def diagnostics_figure(runs, tmp_path, monkeypatch):
+    figures = []
+    monkeypatch.setattr(plot.plt, "close", lambda fig: figures.append(fig))
+    plot.plot_diagnostics(plot.group_runs(runs), tmp_path / "d.png")
+    return figures[-1]
+
+
+def test_diagnostics_legend_names_a_group_whose_kl_was_not_recorded(tmp_path, monkeypatch):
+    """Algorithm 1's step in a single round records no KL; its other panels are drawn, and the
+    legend (once taken from the KL panel only) must say whose curves they are."""
+    runs = [fake_run(tmp_path / "a", 0.01), fake_run(tmp_path / "c", "", rounds=1, step="paper")]
+    fig = diagnostics_figure(runs, tmp_path, monkeypatch)
+    labels = [t.get_text() for t in fig.legends[0].get_texts()]
+    assert labels == [*plot.group_runs(runs), "1 delta", "1.5 delta"]
+    plt.close("all")
