@@ -120,14 +120,18 @@ DIAGNOSTICS = (("kl", "KL of each step"), ("explained_variance", "critic's expla
 def plot_diagnostics(groups: dict[str, list[Path]], path: Path) -> Path:
     """The runs' own evidence per round, mean and 95% band over seeds: the step's KL against
     delta and 1.5 delta, the critic, the weights, the policy's noise. A column a run did not
-    record (older runs have no policy_std) leaves its panel without that curve."""
+    record (older runs have no policy_std) leaves its panel without that curve. Groups of
+    different deltas show KL / delta, each against its own trust region."""
     fig, axes = plt.subplots(2, 2, figsize=(10, 6.4), sharex=True)
     drawn: set[str] = set()
+    deltas = {label: read_config(members[0]).server.delta for label, members in groups.items()}
+    per_delta = len(set(deltas.values())) > 1
     for i, (label, members) in enumerate(groups.items()):
         metrics = [read_metrics(r) for r in members]
         color = f"C{i}"
         for ax, (key, _) in zip(axes.flat, DIAGNOSTICS, strict=True):
-            curves = [m[key] for m in metrics if key in m and np.isfinite(m[key]).any()]
+            scale = deltas[label] if key == "kl" and per_delta else 1.0
+            curves = [m[key] / scale for m in metrics if key in m and np.isfinite(m[key]).any()]
             if len(curves) < len(metrics):
                 continue
             mean, lo, hi = band(curves)
@@ -135,12 +139,12 @@ def plot_diagnostics(groups: dict[str, list[Path]], path: Path) -> Path:
             ax.plot(x, mean, color=color, lw=0.8, label=label)
             ax.fill_between(x, lo, hi, color=color, alpha=0.2)
             drawn.add(key)
-    delta = read_config(next(iter(groups.values()))[0]).server.delta
+    delta = 1.0 if per_delta else next(iter(deltas.values()))
     for factor, style in ((1.0, "--"), (1.5, ":")):
         axes[0, 0].axhline(factor * delta, color="k", ls=style, lw=0.8, label=f"{factor:g} delta")
     axes[0, 0].set_yscale("log")
     for ax, (key, title) in zip(axes.flat, DIAGNOSTICS, strict=True):
-        ax.set_title(title, fontsize=10)
+        ax.set_title(title + (" / its delta" if key == "kl" and per_delta else ""), fontsize=10)
         ax.grid(alpha=0.3)
         if key not in drawn:
             ax.text(0.5, 0.5, "not recorded by these runs", ha="center", transform=ax.transAxes, color="0.4")

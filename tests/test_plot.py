@@ -36,3 +36,16 @@ def test_diagnostics_legend_names_a_group_whose_kl_was_not_recorded(tmp_path, mo
     labels = [t.get_text() for t in fig.legends[0].get_texts()]
     assert labels == [*plot.group_runs(runs), "1 delta", "1.5 delta"]
     plt.close("all")
+
+
+def test_diagnostics_measures_each_groups_kl_against_its_own_delta(tmp_path, monkeypatch):
+    """Groups of delta 0.01 and 0.02, each stepping at exactly its delta: both lie on the
+    trust region's line. The first group's delta used to be drawn for all, so the second's
+    steps looked past 1.5 delta."""
+    runs = [fake_run(tmp_path / "a", 0.01, delta=0.01), fake_run(tmp_path / "b", 0.02, delta=0.02)]
+    fig = diagnostics_figure(runs, tmp_path, monkeypatch)
+    lines = {line.get_label(): line.get_ydata() for line in fig.axes[0].get_lines()}
+    limit = lines["1 delta"][0]
+    for label in plot.group_runs(runs):
+        assert list(lines[label]) == [limit] * 4, (label, lines)
+    plt.close("all")
