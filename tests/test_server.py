@@ -121,6 +121,19 @@ def test_quorum_not_met_rebroadcasts_same_round():
     assert isinstance(srv.close_phase(), RoundResult)
 
 
+def test_quorum_under_selection_is_at_most_the_selected_count_and_says_so():
+    """fraction 0.5 of 4 agents selects 2; min_agents 3 asks for both, and the log (and the ROS
+    server's error after quorum_timeout_s) names that quorum, not one no round could reach."""
+    srv, log = server(agents=range(4), fraction=0.5, min_agents=3, seed=0)
+    msg = srv.open_round()
+    sel = [int(a) for a in msg.extra["agents"].split(",")]
+    srv.offer(update(sel[0], 1, np.ones(D), np.ones(D)))
+    assert srv.quorum == 2 and srv.close_phase() is None
+    assert "1 of 2 agents answered, quorum is 2 (min_agents 3, 2 selected)" in log[-1], log[-1]
+    srv.offer(update(sel[1], 1, np.ones(D), np.ones(D)))
+    assert isinstance(srv.close_phase(), RoundResult)
+
+
 def test_selection_is_seeded_and_sized():
     picks = []
     for _ in range(2):

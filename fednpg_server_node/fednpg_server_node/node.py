@@ -280,7 +280,7 @@ class ServerNode(Node):
         out = self.server.close_phase()
         if out is None and self._stalled():
             self._give_up(f"round {self.server.current_round} has {len(self.server.received)} of "
-                          f"{len(self.server.selected)} answers, quorum {self.cfg.min_agents}, no answer from "
+                          f"{len(self.server.selected)} answers, quorum {self.server.quorum_text()}, no answer from "
                           f"agent(s) {self.server.missing()}")
             return
         if out is not None:

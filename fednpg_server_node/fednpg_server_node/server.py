@@ -303,11 +303,21 @@ class FedServer:
     def phase_complete(self) -> bool:
         return self.round_open and not self.missing()
 
+    @property
+    def quorum(self) -> int:
+        """First replies a round needs: min_agents, or every selected agent if fewer are selected."""
+        return min(self.cfg.min_agents, len(self.selected))
+
+    def quorum_text(self) -> str:
+        q = self.quorum
+        return f"{q}" + (f" (min_agents {self.cfg.min_agents}, {len(self.selected)} selected)"
+                         if q < self.cfg.min_agents else "")
+
     def close_phase(self) -> Envelope | RoundResult | None:
         """Aggregate what arrived. None: quorum not met, re-send ``self.broadcast``."""
-        if self.ask is None and len(self.received) < min(self.cfg.min_agents, len(self.selected)):
+        if self.ask is None and len(self.received) < self.quorum:
             self.log(f"round {self.current_round}: {len(self.received)} of {len(self.selected)} agents "
-                     f"answered, quorum is {self.cfg.min_agents}: re-broadcasting")
+                     f"answered, quorum is {self.quorum_text()}: re-broadcasting")
             self.resend()
             return None
         if self.missing():
