@@ -328,4 +328,5 @@ def test_an_agent_whose_server_never_comes_exits_with_the_reason(tmp_path):
         log = (out / "logs" / f"{name}.log").read_text()
         assert fed.procs[name].returncode == 2 and "Traceback" not in log, log
         assert [line for line in log.splitlines() if "error" in line][-1].startswith(message), log
-    assert "its server is gone or its run has finished" in (out / "logs" / "agent_0.log").read_text()
+    assert "its server is gone or its run has finished, or it is still waiting for enough agents to open a round" \
+        in (out / "logs" / "agent_0.log").read_text()

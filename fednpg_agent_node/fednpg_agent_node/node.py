@@ -102,6 +102,7 @@ class AgentNode(Node):
         self.register.publish(self.registration)
         self.registered_at = self.heard_at = time.monotonic()
         self.server_wait_s = 0.0  # the phase deadline the server's last broadcast announced
+        self.heard_any = False    # a broadcast naming this registration came
         self.done, self.failure = False, None
         if self.server_timeout_s:
             self.create_timer(1.0, self._check_server)
@@ -178,9 +179,14 @@ class AgentNode(Node):
         the reason instead of waiting for ever."""
         silent = time.monotonic() - self.heard_at
         if silent > max(self.server_timeout_s, 2 * self.server_wait_s):
+            # before its first round a live server waits for min_agents listening agents (up to its
+            # quorum_timeout_s, past this timeout): the operator must not read that as a dead server
+            first = "" if self.heard_any else (", or it is still waiting for enough agents to open a round (its "
+                                               "min_agents), as none has named this agent since it started")
             self.failure, self.done = (f"no broadcast naming agent {self.agent.id}'s registration for {silent:.0f} s "
                                        f"(server_timeout_s={self.server_timeout_s:g}, last phase deadline announced "
-                                       f"{self.server_wait_s:g} s): its server is gone or its run has finished"), True
+                                       f"{self.server_wait_s:g} s): its server is gone or its run has finished"
+                                       f"{first}"), True
 
     @guarded
     def _on_status(self, msg: String) -> None:
@@ -208,7 +214,7 @@ class AgentNode(Node):
                 self._register_again()
                 return
             if env.round >= self.agent.heard:  # a replay of an older round (refused below) is no sign of life
-                self.heard_at, self.server_wait_s = time.monotonic(), announced_wait(env)
+                self.heard_at, self.server_wait_s, self.heard_any = time.monotonic(), announced_wait(env), True
             if env.extra.get("done") == "1" and env.round > self.agent.heard:  # an old done is a replay
                 self.get_logger().info(f"server finished after round {env.round - 1}: shutting down")
                 self.done = True
