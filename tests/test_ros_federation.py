@@ -23,6 +23,21 @@ from fednpg_server_node import checkpoint
 SWIMMER_3 = {"env": "Swimmer-v4", "agents": 3, "iterations": 3, "steps": 600, "seed": 4, "keep_checkpoints": 0}
 
 
+def server_exit(fed: Federation, server_p: dict, agents_p: list[dict], kill_agent_1: bool,
+                timeout: float = 120) -> int:
+    """Start the nodes; with ``kill_agent_1``, SIGKILL agent 1 once round 1 is in; the server's
+    exit code. Every process is stopped whatever happens."""
+    try:
+        fed.start_nodes(server_p, agents_p)
+        if kill_agent_1:
+            wait_for(lambda: len(metrics_rows(fed.out)) >= 1, 120, "round 1")
+            os.killpg(fed.procs["agent_1"].pid, signal.SIGKILL)
+        return fed.procs["server"].wait(timeout=timeout)
+    finally:
+        fed.stop()
+        fed.clean_shm()
+
+
 @pytest.mark.parametrize("overrides", [{}, {"agents": 4, "fraction": 0.5, "iterations": 4, "obs_norm": False}],
                          ids=["all-agents", "agent-selection+raw-observations"])
 def test_ros_run_is_bit_identical_to_simulator(tmp_path, overrides):
@@ -53,15 +68,7 @@ def test_killed_agent_costs_a_deadline_per_round_and_never_a_stall(tmp_path):
     prepare(cfg, out)
     opts = LaunchOptions(round_timeout_s=4.0)
     server_p, agents_p = node_params(cfg, out, opts)
-    fed = Federation(out, ros_env(fresh_domain()))
-    try:
-        fed.start_nodes(server_p, agents_p)
-        wait_for(lambda: len(metrics_rows(out)) >= 1, 120, "round 1")
-        os.killpg(fed.procs["agent_1"].pid, signal.SIGKILL)
-        assert fed.procs["server"].wait(timeout=120) == 0
-    finally:
-        fed.stop()
-        fed.clean_shm()
+    assert server_exit(Federation(out, ros_env(fresh_domain())), server_p, agents_p, kill_agent_1=True) == 0
     rows = metrics_rows(out)
     assert [r["round"] for r in rows] == [str(k) for k in range(1, 11)]
     parts = [r["participants"] for r in rows]
@@ -84,16 +91,9 @@ def test_a_fleet_below_its_quorum_ends_the_run_with_the_reason_and_its_checkpoin
     # the first round opens as soon as both agents listen; the test with one waits 1 s for the second
     opts = LaunchOptions(round_timeout_s=1.0, start_timeout_s=1.0 if when == "first round" else 120.0)
     server_p, agents_p = node_params(cfg, out, opts)
-    fed = Federation(out, ros_env(fresh_domain()))
-    try:
-        fed.start_nodes({**server_p, "quorum_timeout_s": 3.0}, agents_p if when == "later round" else agents_p[:1])
-        if when == "later round":
-            wait_for(lambda: len(metrics_rows(out)) >= 1, 120, "round 1")
-            os.killpg(fed.procs["agent_1"].pid, signal.SIGKILL)
-        assert fed.procs["server"].wait(timeout=60) == 2
-    finally:
-        fed.stop()
-        fed.clean_shm()
+    later = when == "later round"
+    assert server_exit(Federation(out, ros_env(fresh_domain())), {**server_p, "quorum_timeout_s": 3.0},
+                       agents_p if later else agents_p[:1], kill_agent_1=later, timeout=60) == 2
     done = len(metrics_rows(out))
     log = (out / "logs" / "server.log").read_text()
     error = [line for line in log.splitlines() if line.startswith("fednpg_server: error:")]
