@@ -74,15 +74,18 @@ def load_policy(run: str | Path, rnd: int | None = None) -> TrainedPolicy:
                          ObsNormalizer.of(state.obs, cfg.agent.obs_clip))
 
 
+Episodes = tuple[list[float], list[int], list[bool]]  # returns, lengths, and which ended by termination
+
+
 def run_episodes(pol: TrainedPolicy, episodes: int, seed: int, deterministic: bool,
-                 on_frame: Callable[[np.ndarray], Any] | None = None) -> tuple[list[float], list[int]]:
-    """(returns, lengths) of ``episodes`` episodes from an env seeded with ``seed``: mean
+                 on_frame: Callable[[np.ndarray], Any] | None = None) -> Episodes:
+    """(returns, lengths, terminated) of ``episodes`` episodes from an env seeded with ``seed``: mean
     actions if ``deterministic``, else sampled from N(mean, exp(log_std)) with a stream seeded
     the same. ``on_frame`` is given every rendered frame of the first episode."""
     env, max_steps = make_env(pol.cfg.env, seed, "rgb_array" if on_frame else None)
     rng = np.random.default_rng(seed)
     std, low, high = np.exp(pol.log_std), env.action_space.low, env.action_space.high
-    returns, lengths = [], []
+    returns, lengths, ended = [], [], []
     try:
         for k in range(episodes):
             show = on_frame if k == 0 else None
@@ -99,14 +102,15 @@ def run_episodes(pol: TrainedPolicy, episodes: int, seed: int, deterministic: bo
                 done = term or steps >= max_steps
             returns.append(ret)
             lengths.append(steps)
+            ended.append(bool(term))  # the env ended it (a hopper fell), not the time limit
     finally:
         env.close()
-    return returns, lengths
+    return returns, lengths, ended
 
 
-def _summary(returns: list[float], lengths: list[int]) -> dict[str, Any]:
+def _summary(returns: list[float], lengths: list[int], ended: list[bool]) -> dict[str, Any]:
     return {"mean": float(np.mean(returns)), "std": float(np.std(returns)), "returns": returns,
-            "mean_length": float(np.mean(lengths)), "lengths": lengths}
+            "mean_length": float(np.mean(lengths)), "lengths": lengths, "terminated": sum(ended)}
 
 
 def evaluate(pol: TrainedPolicy, episodes: int, seed: int, video: str | None = None) -> dict[str, Any]:
@@ -124,7 +128,7 @@ def evaluate(pol: TrainedPolicy, episodes: int, seed: int, video: str | None = N
     return out
 
 
-def _recorded(pol: TrainedPolicy, episodes: int, seed: int, path: Path) -> tuple[list[float], list[int]]:
+def _recorded(pol: TrainedPolicy, episodes: int, seed: int, path: Path) -> Episodes:
     env, _ = make_env(pol.cfg.env, 0)
     fps = int(env.metadata.get("render_fps") or 30)
     env.close()
@@ -148,7 +152,8 @@ def report(result: dict[str, Any]) -> str:
     for key, label in (("deterministic", "deterministic (mean action)"), ("stochastic", "stochastic")):
         s = result[key]
         lines.append(f"{label + ':':<28} return {s['mean']:10.2f} +- {s['std']:.2f}, length {s['mean_length']:.0f} "
-                     f"({min(s['lengths'])}-{max(s['lengths'])})")
+                     f"({min(s['lengths'])}-{max(s['lengths'])}), ended by the env (not the time limit) in "
+                     f"{s['terminated']} of {len(s['lengths'])}")
     if "video" in result:
         lines.append(f"wrote {result['video']} (first deterministic episode)")
     return "\n".join(lines)

@@ -47,7 +47,7 @@ def test_eval_is_reproducible_for_a_seed_and_prints_both_modes(run, capsys):
     assert a == _eval_json(capsys, str(run), "--episodes", "2", "--seed", "3")
     assert a["round"] == 2 and a["obs_norm"] == {"clip": 10.0}
     for mode in ("deterministic", "stochastic"):
-        assert a[mode]["lengths"] == [1000, 1000]  # Swimmer never terminates: the time limit
+        assert a[mode]["lengths"] == [1000, 1000] and a[mode]["terminated"] == 0  # Swimmer: the time limit
         assert a[mode]["mean"] == pytest.approx(np.mean(a[mode]["returns"]))
     assert a["deterministic"]["returns"] != a["stochastic"]["returns"]
     other = _eval_json(capsys, str(run), "--episodes", "2", "--seed", "4")
@@ -57,6 +57,16 @@ def test_eval_is_reproducible_for_a_seed_and_prints_both_modes(run, capsys):
     lines = capsys.readouterr().out.splitlines()
     assert len(lines) == 3 and "round 2" in lines[0] and "normalised" in lines[0]
     assert lines[1].startswith("deterministic (mean action):") and "+-" in lines[1]
+    assert lines[1].endswith("ended by the env (not the time limit) in 0 of 1")
+
+
+def test_eval_counts_the_episodes_a_hopper_ends_by_falling(tmp_path, capsys):
+    """An untrained hopper falls within the first hundred steps: the env, not the time limit, ends it."""
+    run = _simulate(tmp_path / "hopper", "--env", "Hopper-v4", "--iterations", "1")
+    capsys.readouterr()  # simulate's own lines
+    out = _eval_json(capsys, str(run), "--episodes", "3")
+    for mode in ("deterministic", "stochastic"):
+        assert out[mode]["terminated"] == 3 and max(out[mode]["lengths"]) < 1000
 
 
 def test_a_checkpoint_holds_theta_and_moments_as_the_next_broadcast_carries_them(tmp_path):
