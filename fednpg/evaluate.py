@@ -78,10 +78,12 @@ Episodes = tuple[list[float], list[int], list[bool]]  # returns, lengths, and wh
 
 
 def run_episodes(pol: TrainedPolicy, episodes: int, seed: int, deterministic: bool,
-                 on_frame: Callable[[np.ndarray], Any] | None = None) -> Episodes:
+                 on_frame: Callable[[np.ndarray], Any] | None = None,
+                 on_end: Callable[[Any], Any] | None = None) -> Episodes:
     """(returns, lengths, terminated) of ``episodes`` episodes from an env seeded with ``seed``: mean
     actions if ``deterministic``, else sampled from N(mean, exp(log_std)) with a stream seeded
-    the same. ``on_frame`` is given every rendered frame of the first episode."""
+    the same. ``on_frame`` is given every rendered frame of the first episode, ``on_end`` the env
+    as each episode ends (to read its final state)."""
     env, max_steps = make_env(pol.cfg.env, seed, "rgb_array" if on_frame else None)
     rng = np.random.default_rng(seed)
     std, low, high = np.exp(pol.log_std), env.action_space.low, env.action_space.high
@@ -103,6 +105,8 @@ def run_episodes(pol: TrainedPolicy, episodes: int, seed: int, deterministic: bo
             returns.append(ret)
             lengths.append(steps)
             ended.append(bool(term))  # the env ended it (a hopper fell), not the time limit
+            if on_end:
+                on_end(env)
     finally:
         env.close()
     return returns, lengths, ended

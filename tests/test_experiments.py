@@ -241,3 +241,19 @@ def test_direction_quality_is_one_for_the_solved_system_and_less_for_one_admm_st
     assert medians["fednpg-cg"] > 0.9999 and medians["admm"] < 0.99, medians
     assert dq.main([str(tmp_path / "missing")]) == 2
     assert "not a run directory" in capsys.readouterr().err
+
+
+def test_hopper_falls_names_the_health_check_each_episode_fails(tmp_path, capsys):
+    from fednpg.cli import main
+    hf = _load("hopper_falls.py")
+    assert main(["simulate", "--env", "Hopper-v4", "--agents", "1", "--iterations", "1", "--steps", "128",
+                 "--hidden", "8,8", "--quiet", "--out", str(tmp_path / "h")]) == 0
+    capsys.readouterr()
+    assert hf.main([str(tmp_path / "h"), "--episodes", "2"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) == 3 and all(("below 0.7" in x or "past" in x) for x in lines[:2])  # an untrained hopper falls
+    assert "time limit" not in lines[2] and "round 1, mean action: " in lines[2]
+    assert main(["simulate", "--agents", "1", "--iterations", "1", "--steps", "64", "--hidden", "4",
+                 "--quiet", "--out", str(tmp_path / "s")]) == 0
+    capsys.readouterr()
+    assert hf.main([str(tmp_path / "s")]) == 2 and "this reads Hopper's health checks" in capsys.readouterr().err
