@@ -278,16 +278,14 @@ class ServerNode(Node):
                               f"{self.deadline - time.monotonic():.0f} s")
             return
         out = self.server.close_phase()
-        if out is None and self._stalled():
-            self._give_up(f"round {self.server.current_round} has {len(self.server.received)} of "
-                          f"{len(self.server.selected)} answers, quorum {self.server.quorum_text()}, no answer from "
-                          f"agent(s) {self.server.missing()}")
-            return
-        if out is not None:
-            self.progress_at = time.monotonic()
-        if out is None:
-            self._broadcast(self.server.broadcast)
-        elif isinstance(out, RoundResult):
+        if out is None:  # no quorum: broadcast again, unless it has been missing for too long
+            if self._stalled():
+                return self._give_up(f"round {self.server.current_round} has {len(self.server.received)} of "
+                                     f"{len(self.server.selected)} answers, quorum {self.server.quorum_text()}, no "
+                                     f"answer from agent(s) {self.server.missing()}")
+            return self._broadcast(self.server.broadcast)
+        self.progress_at = time.monotonic()
+        if isinstance(out, RoundResult):
             row = self.recorder.record(out, self.server)
             self.get_logger().info(self.progress.line(row))
             self._report(row, out)
@@ -360,22 +358,23 @@ class ServerNode(Node):
     def _give_up(self, why: str) -> None:
         """A fleet that cannot reach its quorum ends the run with the reason (main() prints it,
         status 2), not a re-broadcast for ever; the last complete round's checkpoint stays."""
-        self.recorder.close()
-        if self.live:
-            self.live.close()
         self.failure = (f"no quorum for quorum_timeout_s={self.quorum_timeout:g} s: {why}; the checkpoint of round "
                         f"{self.server.state.round} is kept, a restart resumes from it")
-        self.done = True
+        self._stop()
 
     def _finish(self) -> None:
         """Tell the agents to stop (a final global with done=1), then leave spin()."""
         st = self.server.state
         self._broadcast(self.server.closing())
         self.pub.wait_for_all_acked(rclpy.duration.Duration(seconds=10))
+        self.get_logger().info(f"finished {st.round} rounds; rejected {dict(st.rejected) or 'nothing'}")
+        self._stop()
+
+    def _stop(self) -> None:
+        """Close metrics.csv and the live view, then leave spin()."""
         self.recorder.close()
         if self.live:
             self.live.close()
-        self.get_logger().info(f"finished {st.round} rounds; rejected {dict(st.rejected) or 'nothing'}")
         self.done = True
 
 
