@@ -130,7 +130,6 @@ class Experiment:
     """One experiment's summary, looked up by grid values."""
 
     def __init__(self, summary: dict[str, Any]) -> None:
-        self.summary = summary
         self.configs = summary["configs"]
 
     def config(self, **point: Any) -> dict[str, Any] | None:
@@ -222,10 +221,9 @@ def evidence(exps: dict[str, Experiment]) -> list[str]:
 
 
 def verdicts(exps: dict[str, Experiment]) -> list[str]:
+    """One line per claim; ``exps`` holds all five experiments, as report() reads them."""
     lines = ["## Verdicts on the paper's claims", ""]
     for name in TABLE2:
-        if name not in exps:
-            continue
         exp, env = exps[name], name.split("_")[1].capitalize()
         for n in sorted({c["settings"]["agents"] for c in exp.configs}):
             lines.append(f"- {env}, N = {n}, ADMM within FedNPG's spread: "
@@ -233,20 +231,16 @@ def verdicts(exps: dict[str, Experiment]) -> list[str]:
         for algo in ("admm", "fednpg-cg"):
             lines.append(f"- {env}, {ALGO_NAMES[algo]}, N = 8 above N = 1: "
                          + above(exp.finals(agents=8, algo=algo), exp.finals(agents=1, algo=algo)))
-    if SELECTION in exps:
-        exp = exps[SELECTION]
-        for f in (0.75, 0.5):
-            lines.append(f"- Selection at {f:.0%}, drop < 6%: "
-                         + selection_drop(exp.finals(fraction=f), exp.finals(fraction=1.0)))
+    for f in (0.75, 0.5):
+        lines.append(f"- Selection at {f:.0%}, drop < 6%: "
+                     + selection_drop(exps[SELECTION].finals(fraction=f), exps[SELECTION].finals(fraction=1.0)))
     for name in FIG3:
-        if name not in exps:
-            continue
         exp, env = exps[name], name.split("_")[1].capitalize()
         for algo in ("admm", "fednpg-cg"):
             lines.append(f"- {env}, {ALGO_NAMES[algo]} above FedPPO: "
                          + above(exp.finals(algo=algo), exp.finals(algo="fedppo")))
     for name, env in (("table2_swimmer", "Swimmer"), ("table2_hopper", "Hopper")):
-        if name in exps and (c := exps[name].config(agents=8, algo="admm")) and c["paper"]:
+        if (c := exps[name].config(agents=8, algo="admm")) and c["paper"]:
             lines.append(f"- Target, {env}, N = 8 FedNPG-ADMM >= the paper's: "
                          + target(exps[name].finals(agents=8, algo="admm"), c["paper"]["mean"]))
     return lines + [""]
