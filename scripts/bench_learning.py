@@ -2,13 +2,15 @@
 
     python scripts/bench_learning.py [--tasks Swimmer-v4,Hopper-v4] [--seeds 0,1,2]
         [--timesteps 1000000] [--learners admm,fednpg-cg,sb3-trpo,admm+rawobs] [--jobs 2]
-        [--out runs/bench_learning] [--set KEY=VALUE ...] [--report-only]
+        [--agents 1] [--out runs/bench_learning] [--set KEY=VALUE ...] [--report-only]
 
 Same MLP (the paper's, ReLU), T and gamma on both sides; everything else at each side's
 defaults (ours: docs/algorithm.md; sb3-contrib 2.9.2: cg_damping 0.1, 15 CG steps, line
 search 0.8 x 10 at target_kl 0.01, critic 10 epochs of 128 at 1e-3, GAE 0.95). sb3-contrib
 lives in its own venv (``.venv-bench``, made on first use), never in the project's.
 
+- ``--agents N`` runs ours as a federation of N agents and sb3-contrib with N envs per
+  update, so both sides learn from N x T samples a round (use its own ``--out``).
 - Each run is a subprocess into OUT/TASK/LEARNER/seedK with a metrics.csv of one row per
   update (the mean return of the episodes completed in that batch, on both sides).
   A finished run leaves ``done``; a rerun skips it and restarts an unfinished one, so the
@@ -57,21 +59,23 @@ def ensure_bench_venv() -> Path:
     return py
 
 
-def command(task: str, learner: str, seed: int, timesteps: int, run: Path, sets: list[str]) -> list[str]:
+def command(task: str, learner: str, seed: int, timesteps: int, run: Path, sets: list[str],
+            agents: int = 1) -> list[str]:
     t = task_defaults(task)
     if learner == "sb3-trpo":
         return [str(BENCH_VENV / "bin" / "python"), str(ROOT / "scripts" / "bench_sb3_trpo.py"), "--env", task,
                 "--seed", str(seed), "--timesteps", str(timesteps), "--steps", str(t["steps"]),
-                "--hidden", ",".join(map(str, t["hidden"])), "--out", str(run)]
-    rounds = math.ceil(timesteps / t["steps"])
+                "--hidden", ",".join(map(str, t["hidden"])), "--envs", str(agents), "--out", str(run)]
+    rounds = math.ceil(timesteps / (t["steps"] * agents))
     algo, *variants = learner.split("+")
     sets = [*sets, *(kv for v in variants for kv in VARIANTS[v])]
-    return [sys.executable, "-m", "fednpg.cli", "simulate", "--env", task, "--agents", "1", "--algo", algo,
+    return [sys.executable, "-m", "fednpg.cli", "simulate", "--env", task, "--agents", str(agents), "--algo", algo,
             "--iterations", str(rounds), "--seed", str(seed), "--out", str(run), "--quiet",
             *[arg for kv in sets for arg in ("--set", kv)]]
 
 
-def run_all(plan: list[tuple[str, str, int]], timesteps: int, out: Path, jobs: int, sets: list[str]) -> None:
+def run_all(plan: list[tuple[str, str, int]], timesteps: int, out: Path, jobs: int, sets: list[str],
+            agents: int = 1) -> None:
     todo = []
     for task, learner, seed in plan:
         run = out / task / learner / f"seed{seed}"
@@ -87,7 +91,7 @@ def run_all(plan: list[tuple[str, str, int]], timesteps: int, out: Path, jobs: i
             task, learner, seed, run = todo.pop(0)
             run.parent.mkdir(parents=True, exist_ok=True)
             log = open(run.parent / f"seed{seed}.log", "w")
-            proc = subprocess.Popen(command(task, learner, seed, timesteps, run, sets), stdout=log,
+            proc = subprocess.Popen(command(task, learner, seed, timesteps, run, sets, agents), stdout=log,
                                     stderr=subprocess.STDOUT, env=env, cwd=ROOT)
             running.append((proc, run, f"{task} {learner} seed {seed}", time.time()))
             print(f"started {running[-1][2]}", flush=True)
@@ -204,6 +208,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--timesteps", type=int, default=1_000_000)
     p.add_argument("--learners", default="admm,fednpg-cg,sb3-trpo")
     p.add_argument("--jobs", type=int, default=2)
+    p.add_argument("--agents", type=int, default=1, help="N: a federation of N agents, sb3-contrib with N envs")
     p.add_argument("--out", default="runs/bench_learning")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="a setting for our learners (fednpg simulate --set); use its own --out")
@@ -213,10 +218,10 @@ def main(argv: list[str] | None = None) -> int:
     seeds = [int(s) for s in a.seeds.split(",")]
     unknown = sorted(lr for lr in learners if lr != "sb3-trpo" and (lr.split("+")[0] not in OURS or any(
         v not in VARIANTS for v in lr.split("+")[1:])))
-    if unknown or a.jobs < 1 or a.timesteps < 1:
+    if unknown or min(a.jobs, a.timesteps, a.agents) < 1:
         print(f"bench_learning: error: learners are {', '.join((*OURS, 'sb3-trpo'))}, ours optionally with "
-              f"+{' +'.join(VARIANTS)}; jobs and timesteps "
-              f"must be positive (got {unknown or ''} {a.jobs} {a.timesteps})", file=sys.stderr)
+              f"+{' +'.join(VARIANTS)}; jobs, timesteps and agents "
+              f"must be positive (got {unknown or ''} {a.jobs} {a.timesteps} {a.agents})", file=sys.stderr)
         return 2
     out = Path(a.out)
     if not a.report_only:
@@ -224,7 +229,7 @@ def main(argv: list[str] | None = None) -> int:
             ensure_bench_venv()
         # seed by seed, the sb3 runs (the slowest) first within a seed
         plan = [(t, lr, s) for s in seeds for lr in sorted(learners, key=lambda x: x != "sb3-trpo") for t in tasks]
-        run_all(plan, a.timesteps, out, a.jobs, a.set)
+        run_all(plan, a.timesteps, out, a.jobs, a.set, a.agents)
     report = summarise(out, tasks, learners, seeds)
     print(write_report(out, report))
     for path in plot(out, tasks, learners, seeds):

@@ -3,6 +3,8 @@ scripts/bench_learning.py. Runs in the benchmark venv (.venv-bench), never impor
 
 Writes metrics.csv with one row per rollout: the mean return of the episodes completed in
 that rollout, as our metrics.csv does, so the two curves are measured the same way.
+``--envs N`` steps N copies of the env T steps each per update: TRPO with the batch of a
+federation of N agents (N x T samples a round), which is what exact FedNPG averages.
 """
 from __future__ import annotations
 
@@ -17,6 +19,7 @@ import numpy as np
 import torch
 from sb3_contrib import TRPO
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.env_util import make_vec_env
 
 
 class PerRollout(BaseCallback):
@@ -49,6 +52,7 @@ def main() -> None:
     p.add_argument("--timesteps", type=int, default=1_000_000)
     p.add_argument("--steps", type=int, required=True, help="T, env steps per update")
     p.add_argument("--hidden", required=True, help="e.g. 64,64")
+    p.add_argument("--envs", type=int, default=1, help="envs stepped per update (a fleet's N)")
     p.add_argument("--out", required=True)
     a = p.parse_args()
     torch.set_num_threads(1)
@@ -57,7 +61,8 @@ def main() -> None:
     hidden = [int(h) for h in a.hidden.split(",")]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        env = gym.make(a.env)  # SB3 wraps it in its Monitor, whose info["episode"] the callback reads
+        # make_vec_env wraps each copy in SB3's Monitor, whose info["episode"] the callback reads
+        env = make_vec_env(a.env, n_envs=a.envs, seed=a.seed) if a.envs > 1 else gym.make(a.env)
     model = TRPO("MlpPolicy", env, n_steps=a.steps, gamma=0.99, seed=a.seed, device="cpu", verbose=0,
                  policy_kwargs={"net_arch": {"pi": hidden, "vf": hidden}, "activation_fn": torch.nn.ReLU})
     cb = PerRollout(out / "metrics.csv")
