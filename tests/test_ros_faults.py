@@ -24,6 +24,7 @@ from msgs_adapter import qos  # noqa: E402
 from msgs_adapter.codec import from_msg, to_msg  # noqa: E402
 from msgs_adapter.envelope import make  # noqa: E402
 from msgs_adapter.moments import Moments  # noqa: E402
+from msgs_adapter.node_main import subscriber_nodes  # noqa: E402
 from msgs_adapter.signing import Signer  # noqa: E402
 
 ROGUE_TOPIC = "/rogue/fednpg/agent_1/update"
@@ -79,8 +80,13 @@ def test_rogue_messages_are_rejected_counted_and_left_out(tmp_path):
         if env.kind != "global" or env.round != 1 or "sent" in seen:
             return
         # a VOLATILE sample sent before this writer matched agent 0's reader is lost to it (seen
-        # once under load: agent 0 logged none of the forged broadcasts); as rogue.py does
-        wait_for(lambda: glob.get_subscription_count() >= 1, 10, "agent 0's reader of the rogue's globals", step=0.01)
+        # twice under load: agent 0 logged none of the forged broadcasts); as rogue.py does. This
+        # probe's own reader of the topic matches first, so count every reader the graph shows
+        def agent_matched() -> bool:
+            graph = subscriber_nodes(node, qos.GLOBAL_TOPIC)
+            return (any(name.endswith("/fednpg_agent_0") for name in graph)
+                    and glob.get_subscription_count() >= sum(graph.values()))
+        wait_for(agent_matched, 10, "agent 0's reader of the rogue's globals", step=0.01)
         for msg in bad_messages(1, d, agent1.sign).values():
             pub.publish(msg)
         mine = np.linspace(-1e-3, 1e-3, d)
