@@ -228,7 +228,7 @@ def agent_node(heard: int, server_timeout_s: float = 100.0):
     n.ignored, n.ignored_at, n.throttled, n.done, n.failure = 0, -1e9, RateLimitedLog(n.log.append), False, None
     n.register, n.registration, n.registered_at = Pub(), String(data="{}"), time.monotonic()
     n.server_timeout_s = server_timeout_s
-    n.heard_at, n.server_wait_s = time.monotonic() - 50.0, 0.0
+    n.heard_at, n.server_wait_s, n.server_at = time.monotonic() - 50.0, 0.0, 0
     return n
 
 
@@ -250,6 +250,34 @@ def test_a_replayed_broadcast_of_an_older_round_keeps_no_dead_server_agent_waiti
     assert n.heard_at == before and n.ignored == 2
     n._on_global(broadcast(5, "probe"))  # the open round's phase, re-sent: the server is alive
     assert n.heard_at > before
+
+
+def test_a_replay_of_the_open_phase_keeps_no_dead_server_agent_waiting():
+    """A copy of the open phase's broadcast names the agent's registration and its round, like
+    the server's own re-send: only the server's clock, signed in it, tells them apart. A replay
+    repeats one the agent took already; a re-send is later."""
+    n = agent_node(heard=5)
+    first = n.heard_at
+    n._on_global(broadcast(5, "probe", at="1700000000000000001"))
+    taken = n.heard_at
+    assert taken > first
+    for at in ("1700000000000000001", "1700000000000000000", "1" * 10):  # a replay, an earlier one, a short one
+        n._on_global(broadcast(5, "probe", at=at))
+    assert n.heard_at == taken
+    n._on_global(broadcast(5, "probe", at="1700000000000000002"))      # the server re-sends: alive
+    assert n.heard_at > taken
+
+
+def test_every_broadcast_carries_a_later_server_clock():
+    """Each publish, a re-send of the same phase included, is stamped afresh."""
+    from msgs_adapter.codec import from_msg
+    from msgs_adapter.registration import stamp
+    n = server_node()
+    register(n, 0, NONCES[0])
+    n._broadcast(n.server.open_round())
+    n._publish(n.server.resend())
+    first, second = (stamp(from_msg(m)) for m in n.pub.sent[-2:])
+    assert first is not None and second > first
 
 
 def test_every_broadcast_announces_its_phase_deadline_as_ros2_param_set_left_it():

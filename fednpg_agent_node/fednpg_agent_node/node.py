@@ -33,7 +33,7 @@ from msgs_adapter.envelope import EnvelopeError  # noqa: E402
 from msgs_adapter.checks import ParamDoc  # noqa: E402
 from msgs_adapter.node_main import SHARED_PARAMS, guarded, keys, run_node, subscriber_nodes  # noqa: E402
 from msgs_adapter.params import declare, peek, refuse_changes  # noqa: E402
-from msgs_adapter.registration import announced_wait, answers  # noqa: E402
+from msgs_adapter.registration import announced_wait, answers, stamp  # noqa: E402
 from msgs_adapter.signing import SERVER, principal  # noqa: E402
 from msgs_adapter.status import refusal  # noqa: E402
 from msgs_adapter.telemetry import OK, WARN, Telemetry  # noqa: E402
@@ -102,6 +102,7 @@ class AgentNode(Node):
         self.register.publish(self.registration)
         self.registered_at = self.heard_at = time.monotonic()
         self.server_wait_s = 0.0  # the phase deadline the server's last broadcast announced
+        self.server_at = 0        # the latest server clock (at=) a broadcast carried
         self.heard_any = False    # a broadcast naming this registration came
         self.done, self.failure = False, None
         if self.server_timeout_s:
@@ -213,8 +214,11 @@ class AgentNode(Node):
                                                f"replay from before this agent started)")
                 self._register_again()
                 return
-            if env.round >= self.agent.heard:  # a replay of an older round (refused below) is no sign of life
+            at = stamp(env)
+            # a replay (of an older round, refused below, or of the open phase: an old at=) is no sign of life
+            if env.round >= self.agent.heard and (at is None or at > self.server_at):
                 self.heard_at, self.server_wait_s, self.heard_any = time.monotonic(), announced_wait(env), True
+                self.server_at = at or self.server_at
             if env.extra.get("done") == "1" and env.round > self.agent.heard:  # an old done is a replay
                 self.get_logger().info(f"server finished after round {env.round - 1}: shutting down")
                 self.done = True

@@ -300,12 +300,13 @@ class ServerNode(Node):
         self.deadline = time.monotonic() + self.timeout
 
     def _publish(self, env) -> None:
-        """Every broadcast names the registrations it answers (``registration``) and its phase's
-        deadline (an agent waits for twice that, if longer than its server_timeout_s), under the
-        signature."""
+        """Every broadcast names the registrations it answers (``registration``), its phase's
+        deadline (an agent waits for twice that, if longer than its server_timeout_s) and this
+        clock (so a replayed copy is no sign of life), under the signature."""
         self.published_ack = self.registry.ack()
         env = registration.acknowledged(env, self.published_ack)
         env = registration.announcing(env, max(self.timeout, self.deadline - time.monotonic()))
+        env = registration.stamped(env, time.time_ns())
         self.pub.publish(to_msg(self.signer.sign(env) if self.signer else env))
         self.matched = self.pub.get_subscription_count()
 

@@ -13,12 +13,19 @@ signed before an agent process started cannot name that process's nonce.
 
 Naming a dead process's nonce too gives nothing away: only that process would act on it. So
 the server need not decide which of two validly signed registrations of an agent is the
-newer (a replayed old one, or the restart of a robot whose clock went back), and no clock is
-trusted. A flood of replayed old registrations can push an agent's current nonce out of the
+newer (a replayed old one, or the restart of a robot whose clock went back), and no agent's
+clock is trusted. A flood of replayed old registrations can push an agent's current nonce out of the
 ``HELD``; the agent then registers again (``node.py``), so it can be delayed, never steered.
 Nor can the server tell a replayed registration heard during a round from a restart's: it
 re-sends the open phase's broadcast once for each (the agents answer from their cache), which
 costs downlink: one re-send per phase for each distinct registration heard.
+
+A broadcast also carries the server's clock at signing (``at=``, ns). An agent counts one as
+a sign of its server's life only if it is later than every one it took before: a replay of
+the open phase's broadcast, which names the agent's nonce like the server's own re-send,
+repeats an old ``at=`` and cannot keep an agent waiting for a dead server. The clock is
+compared only with itself; one set back (a server restarted on a robot without a real-time
+clock) makes the agents stop at their ``server_timeout_s``, never wait for ever.
 """
 from __future__ import annotations
 
@@ -32,6 +39,7 @@ from .envelope import Envelope
 
 ACK = "reg"  # label key of a broadcast: agent:nonce of every registration it answers
 WAIT = "wait"  # label key of a broadcast: seconds to its phase's deadline (round_timeout_s, changeable live)
+SENT = "at"  # label key of a broadcast: the server's clock when it signed it, in ns
 HELD = 3     # nonces named per agent: its newest registrations heard
 NONCE = re.compile(r"[0-9a-f]{16}")  # secrets.token_hex(8), as the agent node makes it
 MAX_CHARS = 4096  # a registration longer than this is not read (an honest one is a few hundred)
@@ -126,6 +134,17 @@ def announced_wait(env: Envelope) -> float:
     except ValueError:
         return 0.0
     return wait if math.isfinite(wait) and wait > 0 else 0.0
+
+
+def stamped(env: Envelope, at_ns: int) -> Envelope:
+    """``env`` carrying the server's clock (before it is signed)."""
+    return dataclasses.replace(env, extra={**env.extra, SENT: str(at_ns)})
+
+
+def stamp(env: Envelope) -> int | None:
+    """The server's clock a broadcast carries, in ns; None if it carries none (or a malformed one)."""
+    at = env.extra.get(SENT, "")
+    return int(at) if at.isdigit() else None
 
 
 def answers(env: Envelope, agent: int, nonce: str) -> bool:
