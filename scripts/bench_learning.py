@@ -113,7 +113,15 @@ def finished(out: Path, task: str, learner: str, seeds: list[int]) -> list[Path]
     return [r for r in (out / task / learner / f"seed{s}" for s in seeds) if (r / "done").is_file()]
 
 
-def summarise(out: Path, tasks: list[str], learners: list[str], seeds: list[int]) -> dict:
+def metrics(runs: list[Path], timesteps: int) -> list[dict[str, np.ndarray]]:
+    """Each run's rounds until it has ``timesteps`` env steps (the round that reaches them
+    included, as both sides run it): a longer run of the same configuration (a horizon run
+    linked in as ours) is read at the benchmark's budget."""
+    ms = [read_metrics(r) for r in runs]
+    return [{k: v[:int(np.searchsorted(m["env_steps"], timesteps)) + 1] for k, v in m.items()} for m in ms]
+
+
+def summarise(out: Path, tasks: list[str], learners: list[str], seeds: list[int], timesteps: int) -> dict:
     report: dict = {}
     for task in tasks:
         report[task] = {}
@@ -121,7 +129,7 @@ def summarise(out: Path, tasks: list[str], learners: list[str], seeds: list[int]
             runs = finished(out, task, learner, seeds)
             if not runs:
                 continue
-            ms = [read_metrics(r) for r in runs]
+            ms = metrics(runs, timesteps)
             entry = {"seeds": len(runs), "final": [final(m["mean_return"]) for m in ms],
                      "steps_per_s": [float(m["env_steps"][-1] / m["wall_time_s"][-1]) for m in ms],
                      "env_steps": int(ms[0]["env_steps"][-1])}
@@ -162,7 +170,7 @@ def smooth(x: np.ndarray, window: int = 20) -> np.ndarray:
         return (c[hi] - c[lo]) / (k[hi] - k[lo])
 
 
-def plot(out: Path, tasks: list[str], learners: list[str], seeds: list[int]) -> list[Path]:
+def plot(out: Path, tasks: list[str], learners: list[str], seeds: list[int], timesteps: int) -> list[Path]:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -174,7 +182,7 @@ def plot(out: Path, tasks: list[str], learners: list[str], seeds: list[int]) -> 
             runs = finished(out, task, learner, seeds)
             if not runs:
                 continue
-            ms = [read_metrics(r) for r in runs]
+            ms = metrics(runs, timesteps)
             mean, lo, hi = band([smooth(_filled(m["mean_return"])) for m in ms])
             x = ms[0]["env_steps"][:len(mean)]
             line, = axes[0].plot(x, mean, label=f"{learner} ({len(runs)} seeds)")
@@ -230,9 +238,9 @@ def main(argv: list[str] | None = None) -> int:
         # seed by seed, the sb3 runs (the slowest) first within a seed
         plan = [(t, lr, s) for s in seeds for lr in sorted(learners, key=lambda x: x != "sb3-trpo") for t in tasks]
         run_all(plan, a.timesteps, out, a.jobs, a.set, a.agents)
-    report = summarise(out, tasks, learners, seeds)
+    report = summarise(out, tasks, learners, seeds, a.timesteps)
     print(write_report(out, report))
-    for path in plot(out, tasks, learners, seeds):
+    for path in plot(out, tasks, learners, seeds, a.timesteps):
         print(f"wrote {path}")
     return 0
 
