@@ -91,6 +91,7 @@ def server_node(signer=None):
     n.create_subscription = lambda *a, **k: None
     n.server = FedServer.fresh(ServerConfig(step="paper", obs_norm=False), [0, 1], np.zeros(4), log=n.log.append)
     n.registry, n.update_topics, n.resent_for, n.matched, n.published_ack = Reg(), set(), set(), 0, ""
+    n.stamped_at = 0
     n.absent = set()
     n.told_unknown = -1e9
     n.deadline = 0.0
@@ -256,6 +257,8 @@ def test_a_replay_of_the_open_phase_keeps_no_dead_server_agent_waiting():
     """A copy of the open phase's broadcast names the agent's registration and its round, like
     the server's own re-send: only the server's clock, signed in it, tells them apart. A replay
     repeats one the agent took already; a re-send is later."""
+    from msgs_adapter.codec import from_msg
+    from msgs_adapter.registration import stamp
     n = agent_node(heard=5)
     first = n.heard_at
     n._on_global(broadcast(5, "probe", at="1700000000000000001"))
@@ -264,6 +267,13 @@ def test_a_replay_of_the_open_phase_keeps_no_dead_server_agent_waiting():
     for at in ("1700000000000000001", "1700000000000000000", "1" * 10):  # a replay, an earlier one, a short one
         n._on_global(broadcast(5, "probe", at=at))
     assert n.heard_at == taken
+    # beyond any clock: would outrank every genuine stamp; not a number int() reads: a traceback
+    for at in ("9" * 4400, "²", "-1", "+5"):
+        assert stamp(from_msg(broadcast(5, "probe", at=at))) is None
+    n.verifier = types.SimpleNamespace(check=lambda env: None)  # a signed fleet: a stamp-less broadcast is old
+    n._on_global(broadcast(5, "probe"))
+    assert n.heard_at == taken
+    n.verifier = None
     n._on_global(broadcast(5, "probe", at="1700000000000000002"))      # the server re-sends: alive
     assert n.heard_at > taken
 
@@ -278,6 +288,9 @@ def test_every_broadcast_carries_a_later_server_clock():
     n._publish(n.server.resend())
     first, second = (stamp(from_msg(m)) for m in n.pub.sent[-2:])
     assert first is not None and second > first
+    n.stamped_at += 10**12                          # the clock was set back by 1000 s mid-run
+    n._publish(n.server.resend())
+    assert stamp(from_msg(n.pub.sent[-1])) == n.stamped_at > second
 
 
 def test_every_broadcast_announces_its_phase_deadline_as_ros2_param_set_left_it():

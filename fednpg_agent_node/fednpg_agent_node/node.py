@@ -215,8 +215,10 @@ class AgentNode(Node):
                 self._register_again()
                 return
             at = stamp(env)
-            # a replay (of an older round, refused below, or of the open phase: an old at=) is no sign of life
-            if env.round >= self.agent.heard and (at is None or at > self.server_at):
+            # a replay (of an older round, refused below, or of the open phase: an old at=) is no
+            # sign of life; a signed fleet's server stamps every broadcast
+            fresh = at > self.server_at if at is not None else self.verifier is None
+            if env.round >= self.agent.heard and fresh:
                 self.heard_at, self.server_wait_s, self.heard_any = time.monotonic(), announced_wait(env), True
                 self.server_at = at or self.server_at
             if env.extra.get("done") == "1" and env.round > self.agent.heard:  # an old done is a replay

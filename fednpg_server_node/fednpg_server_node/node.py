@@ -114,6 +114,7 @@ class ServerNode(Node):
         self.matched = 0          # readers matched with the global topic, as last seen
         self.resent_for: set[tuple[int, str]] = set()  # (agent, nonce) the open phase's broadcast was re-sent for
         self.published_ack = ""   # the registrations the last broadcast named
+        self.stamped_at = 0       # the clock (ns) the last broadcast carried: each later than the one before
         self.absent: set[int] = set()  # missing agents whose node was no reader at a tick of this phase
         self.told_unknown = -1e9  # when an agent id outside the fleet was last told so
         self.throttled = RateLimitedLog(self.get_logger().info)
@@ -306,7 +307,8 @@ class ServerNode(Node):
         self.published_ack = self.registry.ack()
         env = registration.acknowledged(env, self.published_ack)
         env = registration.announcing(env, max(self.timeout, self.deadline - time.monotonic()))
-        env = registration.stamped(env, time.time_ns())
+        self.stamped_at = max(time.time_ns(), self.stamped_at + 1)  # a clock set back or too coarse: still later
+        env = registration.stamped(env, self.stamped_at)
         self.pub.publish(to_msg(self.signer.sign(env) if self.signer else env))
         self.matched = self.pub.get_subscription_count()
 

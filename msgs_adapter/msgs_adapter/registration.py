@@ -23,9 +23,11 @@ costs downlink: one re-send per phase for each distinct registration heard.
 A broadcast also carries the server's clock at signing (``at=``, ns). An agent counts one as
 a sign of its server's life only if it is later than every one it took before: a replay of
 the open phase's broadcast, which names the agent's nonce like the server's own re-send,
-repeats an old ``at=`` and cannot keep an agent waiting for a dead server. The clock is
-compared only with itself; one set back (a server restarted on a robot without a real-time
-clock) makes the agents stop at their ``server_timeout_s``, never wait for ever.
+repeats an old ``at=`` and cannot keep an agent waiting for a dead server (with keys: a
+signed fleet also refuses a broadcast without one). The clock is compared only with itself,
+and the server never stamps one not later than its last; a server restarted with its clock
+set back makes the agents stop at their ``server_timeout_s``, never wait for ever. A copy
+held back and delivered late still counts once.
 """
 from __future__ import annotations
 
@@ -41,6 +43,7 @@ ACK = "reg"  # label key of a broadcast: agent:nonce of every registration it an
 WAIT = "wait"  # label key of a broadcast: seconds to its phase's deadline (round_timeout_s, changeable live)
 SENT = "at"  # label key of a broadcast: the server's clock when it signed it, in ns
 HELD = 3     # nonces named per agent: its newest registrations heard
+STAMP = re.compile(r"[0-9]{1,20}")  # at=: a uint64 of ns
 NONCE = re.compile(r"[0-9a-f]{16}")  # secrets.token_hex(8), as the agent node makes it
 MAX_CHARS = 4096  # a registration longer than this is not read (an honest one is a few hundred)
 
@@ -142,9 +145,10 @@ def stamped(env: Envelope, at_ns: int) -> Envelope:
 
 
 def stamp(env: Envelope) -> int | None:
-    """The server's clock a broadcast carries, in ns; None if it carries none (or a malformed one)."""
+    """The server's clock a broadcast carries, in ns; None if it carries none, or not 1-20
+    ASCII digits (a value no clock gives, which would outrank every genuine one)."""
     at = env.extra.get(SENT, "")
-    return int(at) if at.isdigit() else None
+    return int(at) if STAMP.fullmatch(at) else None
 
 
 def answers(env: Envelope, agent: int, nonce: str) -> bool:
