@@ -27,6 +27,13 @@ def test_one_seed_gives_no_verdict_but_shows_the_values():
     assert rp.within_spread(F(()), F((1.0, 2.0))).startswith("no verdict")
 
 
+def test_a_claim_the_budget_runs_on_one_seed_says_so_and_shows_the_difference():
+    """Humanoid's Figure 3 is one seed by the plan: no verdict, and not one that looks pending."""
+    text = rp.above(F((526.7,), planned=1), F((436.8,), planned=1))
+    assert text.startswith("no verdict, the budget runs one seed here") and text.endswith("difference +89.9")
+    assert "2 seeds a side are needed" in rp.above(F((526.7,)), F((436.8,)))
+
+
 def test_within_spread_is_one_std_of_fednpg():
     fednpg = F((121.0, 123.0, 125.0))  # std 2
     assert rp.within_spread(F((120.0, 122.0, 124.0)), fednpg).startswith("yes")
@@ -48,7 +55,7 @@ def test_target_says_by_how_much_it_falls_short():
 
 def _config(settings: dict, finals: list, paper: dict | None = None) -> dict:
     return {"settings": settings, "config": "x", "seeds": list(range(len(finals))), "runs": [],
-            "final_reward_per_seed": finals, "paper": paper, "uplink_bytes_per_agent_per_round": 78192.0,
+            "final_reward_per_seed": finals, "seeds_planned": 3, "paper": paper, "uplink_bytes_per_agent_per_round": 78192.0,
             "wall_time_s_per_run": 60.0, "steps": {}}
 
 

@@ -49,8 +49,9 @@ ALGO_NAMES = {"admm": "FedNPG-ADMM", "fednpg-cg": "FedNPG (distributed CG)", "fe
 
 @dataclass(frozen=True)
 class Finals:
-    """One configuration's final rewards, one per seed."""
+    """One configuration's final rewards, one per seed, and how many seeds the budget plans."""
     values: tuple[float, ...]
+    planned: int = 3
 
     @property
     def n(self) -> int:
@@ -83,6 +84,9 @@ def welch(a: Finals, b: Finals) -> tuple[float, float]:
 
 
 def too_few(a: Finals, b: Finals) -> str:
+    if min(a.planned, b.planned) < 2:  # Humanoid: the budget's cut, so it will stay this way
+        gap = f", difference {a.mean - b.mean:+.1f}" if a.n and b.n else ""
+        return f"no verdict, the budget runs one seed here (the paper 10): {a} against {b}{gap}"
     return f"no verdict, 2 seeds a side are needed: {a} against {b}"
 
 
@@ -146,7 +150,8 @@ class Experiment:
 
     def finals(self, **point: Any) -> Finals:
         c = self.config(**point)
-        return Finals(tuple(f for f in c["final_reward_per_seed"] if f is not None) if c else ())
+        return Finals(tuple(f for f in c["final_reward_per_seed"] if f is not None), c["seeds_planned"]) \
+            if c else Finals(())
 
     def paper(self, **point: Any) -> str:
         c = self.config(**point)
