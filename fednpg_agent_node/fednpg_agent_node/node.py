@@ -220,7 +220,8 @@ class AgentNode(Node):
             fresh = at > self.server_at if at is not None else self.verifier is None
             if env.round >= self.agent.heard and fresh:
                 self.heard_at, self.server_wait_s, self.heard_any = time.monotonic(), announced_wait(env), True
-                self.server_at = at or self.server_at
+                if at is not None:
+                    self.server_at = at
             if env.extra.get("done") == "1" and env.round > self.agent.heard:  # an old done is a replay
                 self.get_logger().info(f"server finished after round {env.round - 1}: shutting down")
                 self.done = True

@@ -14,8 +14,9 @@ signed before an agent process started cannot name that process's nonce.
 Naming a dead process's nonce too gives nothing away: only that process would act on it. So
 the server need not decide which of two validly signed registrations of an agent is the
 newer (a replayed old one, or the restart of a robot whose clock went back), and no agent's
-clock is trusted. A flood of replayed old registrations can push an agent's current nonce out of the
-``HELD``; the agent then registers again (``node.py``), so it can be delayed, never steered.
+clock is trusted. A flood of replayed old registrations can push an agent's current nonce out
+of the ``HELD``; the agent then registers again (``node.py``), so it can be delayed, never
+steered.
 Nor can the server tell a replayed registration heard during a round from a restart's: it
 re-sends the open phase's broadcast once for each (the agents answer from their cache), which
 costs downlink: one re-send per phase for each distinct registration heard.
