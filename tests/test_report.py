@@ -96,3 +96,27 @@ def test_selection_drop_gives_no_verdict_when_the_full_reward_is_not_positive():
     exp = rp.Experiment({"configs": [_config({"fraction": 1.0}, [-10.0, -10.0]),
                                      _config({"fraction": 0.5}, [-20.0, -20.0])]})
     assert rp.selection(exp)[-2].endswith("| - |")
+
+
+def test_the_tanh_output_gets_its_own_columns_and_verdicts_only_where_it_is_run():
+    hopper = rp.Experiment({"configs": [
+        _config({"agents": n, "algo": a, **o}, [v, v + 2.0], {"mean": 2719.0, "std": 173.0} if not o else None)
+        for n in (1, 8) for a in ("admm", "fednpg-cg")
+        for o, v in (({}, 2000.0 + n), ({"mean_output": "tanh"}, 2600.0 + n))]})
+    table = rp.table2(hopper, "Hopper-v4")
+    head, row8 = table[2], table[-2]
+    assert "Tanh output" in head and "Algorithm 1's step" not in head
+    assert row8.startswith("| 8 | 2009 ± 1 (2 seeds) | 2719 ± 173 | 2009 ± 1 (2 seeds) | 2719 ± 173 "
+                           "| 2609 ± 1 (2 seeds) | 2609 ± 1 (2 seeds) |")
+    swimmer = rp.Experiment({"configs": [_config({"agents": 8, "algo": "admm"}, [124.0, 126.0], {"mean": 128.5, "std": 1.9})]})
+    assert "Tanh" not in rp.table2(swimmer, "Swimmer-v4")[2]
+    table = rp.Experiment({"configs": [_config({"agents": n, "algo": a}, []) for n in (1, 8) for a in ("admm", "fednpg-cg")]})
+    fig = rp.Experiment({"configs": [_config({"algo": a}, []) for a in ("admm", "fednpg-cg", "fedppo")]})
+    select = rp.Experiment({"configs": [_config({"fraction": f}, []) for f in (1.0, 0.75, 0.5)]})
+    lines = rp.verdicts({"table2_swimmer": table, "table2_hopper": hopper, **{name: fig for name in rp.FIG3},
+                         rp.SELECTION: select})
+    tanh = [ln for ln in lines if "Tanh output" in ln]
+    assert len(tanh) == 5 and all(ln.startswith("- Hopper, Tanh output") or ln.startswith("- Target, Hopper, Tanh")
+                                  for ln in tanh)
+    assert any(ln == "- Target, Hopper, Tanh output, N = 8 FedNPG-ADMM >= the paper's: 2609 ± 1 (2 seeds) against "
+               "2719: short by 110.0 (4.0%)" for ln in tanh)

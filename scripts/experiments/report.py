@@ -5,7 +5,7 @@
 Reads every complete run of the five experiments (refreshing each one's summary.json and
 plots, as run.py does when a set ends) and writes ``OUT/BUDGET/report.md``: Table 2 for
 Swimmer and Hopper with the paper's numbers beside ours (the default step rule and Algorithm
-1's own), Figure 3's rewards and uplink, Figure 4's selection drop, the runs' step evidence
+1's own; the linear mean and, where the budget runs it, the paper's Tanh output), Figure 3's rewards and uplink, Figure 4's selection drop, the runs' step evidence
 (KL, line search, critic), wall time, and the verdicts. It can run while run.py works: runs
 still going are left out and each table says how many seeds it holds.
 
@@ -164,18 +164,38 @@ def _bytes(c: dict[str, Any] | None) -> str:
     return f"{x:,.0f}" if x else "-"
 
 
+# Table 2's columns beyond the paper's two, each shown only where the budget runs it: (header,
+# algorithm, the setting that sets the runs apart).
+VARIANT_COLUMNS = (("ADMM with Algorithm 1's step, ours", "admm", {"step": "paper"}),
+                   ("FedNPG, Tanh output, ours", "fednpg-cg", {"mean_output": "tanh"}),
+                   ("FedNPG-ADMM, Tanh output, ours", "admm", {"mean_output": "tanh"}))
+# The mean's output functions a budget may run side by side: the default, and the paper's table's.
+OUTPUTS = (({}, ""), ({"mean_output": "tanh"}, ", Tanh output"))
+
+
+def runs_any(exp: Experiment, **setting: Any) -> bool:
+    return any(all(c["settings"].get(k) == v for k, v in setting.items()) for c in exp.configs)
+
+
+def outputs(exp: Experiment) -> list[tuple[dict[str, str], str]]:
+    """The output functions ``exp`` runs, each with its label for a verdict line."""
+    return [(o, label) for o, label in OUTPUTS if runs_any(exp, **o)]
+
+
 def table2(exp: Experiment, env: str) -> list[str]:
     ns = sorted({c["settings"]["agents"] for c in exp.configs})
+    extra = [v for v in VARIANT_COLUMNS if runs_any(exp, **v[2])]
     lines = [f"### Table 2, {env}", "",
-             "| N | FedNPG, ours | FedNPG, paper | FedNPG-ADMM, ours | FedNPG-ADMM, paper | ADMM with "
-             "Algorithm 1's step, ours | uplink B/agent/round, ADMM | uplink, FedNPG-CG |",
-             "|---|---|---|---|---|---|---|---|"]
+             "| N | FedNPG, ours | FedNPG, paper | FedNPG-ADMM, ours | FedNPG-ADMM, paper | "
+             + "".join(f"{head} | " for head, _, _ in extra) + "uplink B/agent/round, ADMM | uplink, FedNPG-CG |",
+             "|---|---|---|---|---|" + "---|" * len(extra) + "---|---|"]
     for n in ns:
-        paper_step = exp.finals(agents=n, algo="admm", step="paper")
+        cells = [exp.finals(agents=n, algo=algo, **setting) if exp.config(agents=n, algo=algo, **setting) else "-"
+                 for _, algo, setting in extra]
         lines.append(f"| {n} | {exp.finals(agents=n, algo='fednpg-cg')} | {exp.paper(agents=n, algo='fednpg-cg')} "
-                     f"| {exp.finals(agents=n, algo='admm')} | {exp.paper(agents=n, algo='admm')} "
-                     f"| {paper_step if exp.config(agents=n, algo='admm', step='paper') else '-'} "
-                     f"| {_bytes(exp.config(agents=n, algo='admm'))} | {_bytes(exp.config(agents=n, algo='fednpg-cg'))} |")
+                     f"| {exp.finals(agents=n, algo='admm')} | {exp.paper(agents=n, algo='admm')} | "
+                     + "".join(f"{c} | " for c in cells)
+                     + f"{_bytes(exp.config(agents=n, algo='admm'))} | {_bytes(exp.config(agents=n, algo='fednpg-cg'))} |")
     return lines + [""]
 
 
@@ -230,12 +250,14 @@ def verdicts(exps: dict[str, Experiment]) -> list[str]:
     lines = ["## Verdicts on the paper's claims", ""]
     for name in TABLE2:
         exp, env = exps[name], name.split("_")[1].capitalize()
-        for n in sorted({c["settings"]["agents"] for c in exp.configs}):
-            lines.append(f"- {env}, N = {n}, ADMM within FedNPG's spread: "
-                         + within_spread(exp.finals(agents=n, algo="admm"), exp.finals(agents=n, algo="fednpg-cg")))
-        for algo in ("admm", "fednpg-cg"):
-            lines.append(f"- {env}, {ALGO_NAMES[algo]}, N = 8 above N = 1: "
-                         + above(exp.finals(agents=8, algo=algo), exp.finals(agents=1, algo=algo)))
+        for out, label in outputs(exp):
+            for n in sorted({c["settings"]["agents"] for c in exp.configs}):
+                lines.append(f"- {env}{label}, N = {n}, ADMM within FedNPG's spread: "
+                             + within_spread(exp.finals(agents=n, algo="admm", **out),
+                                             exp.finals(agents=n, algo="fednpg-cg", **out)))
+            for algo in ("admm", "fednpg-cg"):
+                lines.append(f"- {env}{label}, {ALGO_NAMES[algo]}, N = 8 above N = 1: "
+                             + above(exp.finals(agents=8, algo=algo, **out), exp.finals(agents=1, algo=algo, **out)))
     for f in (0.75, 0.5):
         lines.append(f"- Selection at {f:.0%}, drop < 6%: "
                      + selection_drop(exps[SELECTION].finals(fraction=f), exps[SELECTION].finals(fraction=1.0)))
@@ -246,8 +268,9 @@ def verdicts(exps: dict[str, Experiment]) -> list[str]:
                          + above(exp.finals(algo=algo), exp.finals(algo="fedppo")))
     for name, env in (("table2_swimmer", "Swimmer"), ("table2_hopper", "Hopper")):
         if (c := exps[name].config(agents=8, algo="admm")) and c["paper"]:
-            lines.append(f"- Target, {env}, N = 8 FedNPG-ADMM >= the paper's: "
-                         + target(exps[name].finals(agents=8, algo="admm"), c["paper"]["mean"]))
+            for out, label in outputs(exps[name]):
+                lines.append(f"- Target, {env}{label}, N = 8 FedNPG-ADMM >= the paper's: "
+                             + target(exps[name].finals(agents=8, algo="admm", **out), c["paper"]["mean"]))
     return lines + [""]
 
 
