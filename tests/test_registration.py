@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from msgs_adapter.envelope import make
-from msgs_adapter.registration import HELD, Registry, acknowledged, answers, parse
+from msgs_adapter.registration import ACK, HELD, Registry, answers, parse
 
 NONCES = [f"{i:016x}" for i in range(10)]
 
@@ -44,10 +44,10 @@ def test_a_broadcast_answers_only_the_registrations_it_names():
     r = Registry()
     for a in (0, 1):
         r.offer(reg(a, NONCES[a]))
-    g = acknowledged(make("global", "admm", 3, [np.zeros(4), np.zeros(4)]), r.ack())
+    g = make("global", "admm", 3, [np.zeros(4), np.zeros(4)], **{ACK: r.ack()}).extra
     assert answers(g, 0, NONCES[0]) and answers(g, 1, NONCES[1])
     assert not answers(g, 1, NONCES[0]) and not answers(g, 2, NONCES[2])
-    assert not answers(make("global", "admm", 3, [np.zeros(4), np.zeros(4)]), 0, NONCES[0])  # names none
+    assert not answers(make("global", "admm", 3, [np.zeros(4), np.zeros(4)]).extra, 0, NONCES[0])  # names none
 
 
 @pytest.mark.parametrize("bad, why", [
@@ -91,7 +91,7 @@ def server_node(signer=None):
     n.create_subscription = lambda *a, **k: None
     n.server = FedServer.fresh(ServerConfig(step="paper", obs_norm=False), [0, 1], np.zeros(4), log=n.log.append)
     n.registry, n.update_topics, n.resent_for, n.matched, n.published_ack = Reg(), set(), set(), 0, ""
-    n.stamped_at = 0
+    n.stamped_at, n.waiting_at, n.waiting_ack = 0, -1e9, ""
     n.absent = set()
     n.told_unknown = -1e9
     n.deadline = 0.0
@@ -115,7 +115,7 @@ def register(n, agent: int, nonce: str, listening: bool = True) -> None:
 def named(n, agent: int, nonce: str) -> list[bool]:
     """Which of the server's publications so far the agent process ``nonce`` would act on."""
     from msgs_adapter.codec import from_msg
-    return [answers(from_msg(m), agent, nonce) for m in n.pub.sent]
+    return [answers(from_msg(m).extra, agent, nonce) for m in n.pub.sent]
 
 
 def agent_1_missing():
@@ -236,7 +236,7 @@ def agent_node(heard: int, server_timeout_s: float = 100.0):
 def broadcast(rnd: int, kind: str = "global", **extra):
     from msgs_adapter.codec import to_msg
     rows = [np.zeros(4), np.zeros(4)] if kind == "global" else [np.zeros(4)]
-    return to_msg(acknowledged(make(kind, "admm", rnd, rows, **extra), f"0:{NONCES[0]}"))
+    return to_msg(make(kind, "admm", rnd, rows, **{ACK: f"0:{NONCES[0]}", **extra}))
 
 
 def test_a_replayed_broadcast_of_an_older_round_keeps_no_dead_server_agent_waiting():
@@ -269,7 +269,7 @@ def test_a_replay_of_the_open_phase_keeps_no_dead_server_agent_waiting():
     assert n.heard_at == taken
     # beyond any clock: would outrank every genuine stamp; not a number int() reads: a traceback
     for at in ("9" * 4400, "²", "-1", "+5"):
-        assert stamp(from_msg(broadcast(5, "probe", at=at))) is None
+        assert stamp(from_msg(broadcast(5, "probe", at=at)).extra) is None
     n.verifier = types.SimpleNamespace(check=lambda env: None)  # a signed fleet: a stamp-less broadcast is old
     n._on_global(broadcast(5, "probe"))
     assert n.heard_at == taken
@@ -286,11 +286,11 @@ def test_every_broadcast_carries_a_later_server_clock():
     register(n, 0, NONCES[0])
     n._broadcast(n.server.open_round())
     n._publish(n.server.resend())
-    first, second = (stamp(from_msg(m)) for m in n.pub.sent[-2:])
+    first, second = (stamp(from_msg(m).extra) for m in n.pub.sent[-2:])
     assert first is not None and second > first
     n.stamped_at += 10**12                          # the clock was set back by 1000 s mid-run
     n._publish(n.server.resend())
-    assert stamp(from_msg(n.pub.sent[-1])) == n.stamped_at > second
+    assert stamp(from_msg(n.pub.sent[-1]).extra) == n.stamped_at > second
 
 
 def test_every_broadcast_announces_its_phase_deadline_as_ros2_param_set_left_it():
@@ -322,10 +322,90 @@ def test_an_agent_waits_for_twice_the_deadline_its_server_announces_if_longer():
     n._on_global(broadcast(1, "probe", wait="10"))
     n.heard_at = time.monotonic() - 150.0
     n._check_server()
-    assert n.done and n.failure.startswith("no broadcast naming agent 0's registration for 150 s")
+    assert n.done and n.failure.startswith("no broadcast or waiting status naming agent 0's registration for 150 s")
     for bad in ("nan", "inf", "-5", "x"):           # a broken label falls back to server_timeout_s
         n = agent_node(heard=0)
         n._on_global(broadcast(1, wait=bad))
         n.heard_at -= 150.0
         n._check_server()
         assert n.done, bad
+
+
+# ---- before round 1: the server's waiting status as a sign of life -------------------------
+def waiting_of(msg) -> dict:
+    return json.loads(msg.data)["waiting"]
+
+
+def test_a_server_waiting_for_its_first_round_says_so_naming_the_registrations_it_holds():
+    """Before round 1 a server broadcasts nothing for as long as its quorum takes (start_timeout_s
+    + quorum_timeout_s, past an agent's default server_timeout_s): its waiting status, every
+    WAITING_EVERY_S and a second after a registration new to it, tells its agents it lives."""
+    from fednpg_server_node.node import WAITING_EVERY_S
+    from msgs_adapter.registration import announced_wait, stamp
+    n = server_node()
+    n._tell_waiting()
+    assert n.status.sent == []                       # it holds no registration: it would name nobody
+    register(n, 0, NONCES[0])
+    n._tell_waiting()
+    n._tell_waiting()                                # at once again: nothing new to say
+    (first,) = [waiting_of(m) for m in n.status.sent]
+    assert answers(first, 0, NONCES[0]) and announced_wait(first) == WAITING_EVERY_S and stamp(first) == n.stamped_at
+    register(n, 0, NONCES[1])                        # a restart of agent 0: named after a second
+    n._tell_waiting()
+    assert len(n.status.sent) == 1
+    n.waiting_at -= 1.0
+    n._tell_waiting()
+    assert answers(waiting_of(n.status.sent[-1]), 0, NONCES[1])
+    n._tell_waiting()
+    n.waiting_at -= WAITING_EVERY_S                  # nothing new, and WAITING_EVERY_S passed
+    n._tell_waiting()
+    stamps = [stamp(waiting_of(m)) for m in n.status.sent]
+    assert len(stamps) == 3 and stamps == sorted(set(stamps))
+
+
+def test_an_agent_takes_a_waiting_status_naming_it_as_a_sign_of_life_once():
+    """A status naming another process's registration, a replay of one taken, a malformed one
+    and, in a signed fleet, an unsigned one keep no agent waiting for a dead server."""
+    from msgs_adapter.status import status
+    from std_msgs.msg import String
+
+    def st(ack: str = f"0:{NONCES[0]}", at: str = "1700000000000000001") -> String:
+        return String(data=status(0, [0], {}, None, waiting={"reg": ack, "wait": "10", "at": at}))
+
+    n = agent_node(heard=0)
+    before = n.heard_at
+    n._on_status(st(ack=f"0:{NONCES[1]},1:{NONCES[0]}"))  # another process of agent 0; agent 1's
+    assert n.heard_at == before
+    n._on_status(st())
+    taken = n.heard_at
+    assert taken > before and n.server_wait_s == 10.0 and not n.done
+    n._on_status(st())                                   # replayed
+    for bad in ('{"waiting": [1]}', '{"waiting": {"reg": 5}}', '{"waiting": "0:%s"}' % NONCES[0], "[]", "x"):
+        n._on_status(String(data=bad))
+    assert n.heard_at == taken and not n.done
+    n.verifier = types.SimpleNamespace(check_fields=lambda info, who, what: f"forged: {what} not signed by {who}")
+    n._on_status(st(at="1700000000000000002"))
+    assert n.heard_at == taken and any("ignored waiting status: forged: waiting status" in x for x in n.log)
+
+
+def test_a_signed_waiting_status_is_verified_end_to_end():
+    """The server's signature covers the waiting labels: the agent takes the genuine one, and
+    one whose stamp was changed in transit is refused."""
+    from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
+    from msgs_adapter.signing import SERVER, Signer, Verifier
+    from std_msgs.msg import String
+
+    key = Ed25519PrivateKey.generate()
+    server = server_node(Signer(key, SERVER, "run1"))
+    register(server, 0, NONCES[0])
+    server._tell_waiting()
+    genuine = server.status.sent[-1].data
+    agent = agent_node(heard=0)
+    agent.verifier = Verifier({SERVER: key.public_key()}, run="run1")
+    forged = json.loads(genuine)
+    forged["waiting"]["at"] = str(int(forged["waiting"]["at"]) + 10**12)
+    before = agent.heard_at
+    agent._on_status(String(data=json.dumps(forged)))
+    assert agent.heard_at == before
+    agent._on_status(String(data=genuine))
+    assert agent.heard_at > before and agent.server_at == int(json.loads(genuine)["waiting"]["at"])

@@ -309,6 +309,39 @@ def test_a_monitor_on_the_topics_is_not_taken_for_the_recorder(tmp_path):
     assert sorted(audit(out / "traffic").rounds[1].agents) == [0, 1]  # round 1 is in the bag, whole
 
 
+def test_an_early_agent_waits_for_a_server_still_gathering_its_quorum(tmp_path):
+    """Before round 1 the server broadcasts nothing while it waits for its agents, for longer
+    than an agent's server_timeout_s may be: its signed waiting status keeps agent 0 (timeout
+    2 s) from giving up while agent 1 never comes; with the server gone, the agent stops within
+    twice the status interval, with the reason."""
+    from fednpg_server_node.node import WAITING_EVERY_S
+
+    domain = fresh_domain()
+    cfg = from_dict({"env": "Swimmer-v4", "agents": 2, "iterations": 1, "steps": 300})
+    out = tmp_path / "run"
+    prepare(cfg, out)
+    server_p, (agent_p, _) = node_params(cfg, out, LaunchOptions())
+    (out / "params").mkdir(exist_ok=True)
+    fed = Federation(out, ros_env(domain))
+    log = lambda: (out / "logs" / "agent_0.log").read_text()  # noqa: E731
+    try:
+        fed.start("server", "fednpg_server_node.node", write_params(out / "params" / "server.yaml", server_p))
+        fed.start("agent_0", "fednpg_agent_node.node", write_params(out / "params" / "agent_0.yaml",
+                                                                   {**agent_p, "server_timeout_s": 2.0}))
+        wait_for(lambda: "publishing on" in log(), 60, "agent 0 to start")
+        time.sleep(4 * 2.0)
+        assert fed.alive() == ["server", "agent_0"], log()
+        fed.stop(["server"])
+        gone = time.monotonic()
+        wait_for(lambda: not fed.alive(), 3 * WAITING_EVERY_S + 10, "agent 0 to give up on the stopped server")
+        assert time.monotonic() - gone < 2 * WAITING_EVERY_S + 5
+    finally:
+        fed.stop()
+        fed.clean_shm()
+    assert fed.procs["agent_0"].returncode == 2 and "Traceback" not in log(), log()
+    assert "no broadcast or waiting status naming agent 0's registration" in log()
+
+
 def test_an_agent_whose_server_never_comes_exits_with_the_reason(tmp_path):
     """A robot restarted after its run finished (the server gone) must not wait for ever: after
     server_timeout_s with no broadcast naming its registration it exits with a one-line error.
@@ -329,10 +362,10 @@ def test_an_agent_whose_server_never_comes_exits_with_the_reason(tmp_path):
     finally:
         fed.stop()
         fed.clean_shm()
-    for name, message in (("agent_0", "fednpg_agent: error: no broadcast naming agent 0's registration for "),
+    for name, message in (("agent_0", "fednpg_agent: error: no broadcast or waiting status naming agent 0's registration for "),
                           ("agent_neg", "fednpg_agent: error: server_timeout_s must be non-negative")):
         log = (out / "logs" / f"{name}.log").read_text()
         assert fed.procs[name].returncode == 2 and "Traceback" not in log, log
         assert [line for line in log.splitlines() if "error" in line][-1].startswith(message), log
-    assert "its server is gone or its run has finished, or it is still waiting for enough agents to open a round" \
+    assert "its server is gone or its run has finished, or it has not heard this agent's registration" \
         in (out / "logs" / "agent_0.log").read_text()

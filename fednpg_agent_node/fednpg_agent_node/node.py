@@ -35,7 +35,7 @@ from msgs_adapter.node_main import SHARED_PARAMS, guarded, keys, run_node, subsc
 from msgs_adapter.params import declare, peek, refuse_changes  # noqa: E402
 from msgs_adapter.registration import announced_wait, answers, stamp  # noqa: E402
 from msgs_adapter.signing import SERVER, principal  # noqa: E402
-from msgs_adapter.status import refusal  # noqa: E402
+from msgs_adapter.status import refusal, waiting_labels  # noqa: E402
 from msgs_adapter.telemetry import OK, WARN, Telemetry  # noqa: E402
 from msgs_adapter.throttle import RateLimitedLog  # noqa: E402
 
@@ -53,8 +53,9 @@ NODE_PARAMS = {
     "env_id": ("Swimmer-v4", AGENT_DOCS["env_id"]),
     "state_dir": ("", ParamDoc("directory where the agent saves its state after every reply, to resume "
                                "('': not saved)")),
-    "server_timeout_s": (1800.0, ParamDoc("exit with an error when no broadcast naming this agent's registration "
-                                          "came for this long (its server is gone, or finished before it started), "
+    "server_timeout_s": (1800.0, ParamDoc("exit with an error when no broadcast (or, before round 1, waiting "
+                                          "status) naming this agent's registration came for this long (its "
+                                          "server is gone, or finished before it started), "
                                           "or for twice the phase deadline the last broadcast announced if longer "
                                           "(round_timeout_s raised at run time); more than the server's "
                                           "start_timeout_s and round_timeout_s; 0: wait for ever")),
@@ -180,14 +181,25 @@ class AgentNode(Node):
         the reason instead of waiting for ever."""
         silent = time.monotonic() - self.heard_at
         if silent > max(self.server_timeout_s, 2 * self.server_wait_s):
-            # before its first round a live server waits for min_agents listening agents (up to its
-            # quorum_timeout_s, past this timeout): the operator must not read that as a dead server
-            first = "" if self.heard_any else (", or it is still waiting for enough agents to open a round (its "
-                                               "min_agents), as none has named this agent since it started")
-            self.failure, self.done = (f"no broadcast naming agent {self.agent.id}'s registration for {silent:.0f} s "
+            # before its first round a live server says it waits (its status, every 10 s), once it
+            # holds this registration: silence then may also mean it never heard it
+            first = "" if self.heard_any else ", or it has not heard this agent's registration"
+            self.failure, self.done = (f"no broadcast or waiting status naming agent {self.agent.id}'s registration "
+                                       f"for {silent:.0f} s "
                                        f"(server_timeout_s={self.server_timeout_s:g}, last phase deadline announced "
                                        f"{self.server_wait_s:g} s): its server is gone or its run has finished"
                                        f"{first}"), True
+
+    def _alive(self, labels: dict[str, str]) -> bool:
+        """Whether a broadcast's or waiting status's labels are a sign of the server's life, and
+        if so, take it. A replay (an old at=) is none; a signed fleet's server stamps them all."""
+        at = stamp(labels)
+        fresh = at > self.server_at if at is not None else self.verifier is None
+        if fresh:
+            self.heard_at, self.server_wait_s = time.monotonic(), announced_wait(labels)
+            if at is not None:
+                self.server_at = at
+        return fresh
 
     @guarded
     def _on_status(self, msg: String) -> None:
@@ -196,6 +208,12 @@ class AgentNode(Node):
             self.throttled.say("refusal " + ignored.split(":")[0], f"ignored refusal: {ignored}")  # apart from broadcasts
         if reason:
             self.failure, self.done = f"the server refused agent {self.agent.id}'s registration: {reason}", True
+            return
+        labels, ignored = waiting_labels(msg.data, self.agent.id, self.nonce, self.verifier)
+        if ignored:
+            self.throttled.say("waiting " + ignored.split(":")[0], f"ignored waiting status: {ignored}")
+        elif labels is not None:
+            self._alive(labels)  # the server waits for its quorum to open round 1
 
     def close(self) -> None:
         self.pub.wait_for_all_acked(rclpy.duration.Duration(seconds=10))
@@ -208,20 +226,15 @@ class AgentNode(Node):
             if forged:  # before anything is acted on: a forged done=1 once stopped every agent
                 self._ignore(forged.split(":")[0], forged)
                 return
-            if not answers(env, self.agent.id, self.nonce):  # signed before this process started: a replay
+            if not answers(env.extra, self.agent.id, self.nonce):  # signed before this process started: a replay
                 self._ignore("unacknowledged", f"unacknowledged: kind={env.kind} round={env.round} does not name "
                                                f"this agent's registration (the server has not heard it yet, or a "
                                                f"replay from before this agent started)")
                 self._register_again()
                 return
-            at = stamp(env)
-            # a replay (of an older round, refused below, or of the open phase: an old at=) is no
-            # sign of life; a signed fleet's server stamps every broadcast
-            fresh = at > self.server_at if at is not None else self.verifier is None
-            if env.round >= self.agent.heard and fresh:
-                self.heard_at, self.server_wait_s, self.heard_any = time.monotonic(), announced_wait(env), True
-                if at is not None:
-                    self.server_at = at
+            # a replay of an older round (refused below) is no sign of life
+            if env.round >= self.agent.heard and self._alive(env.extra):
+                self.heard_any = True
             if env.extra.get("done") == "1" and env.round > self.agent.heard:  # an old done is a replay
                 self.get_logger().info(f"server finished after round {env.round - 1}: shutting down")
                 self.done = True

@@ -43,6 +43,7 @@ from .server import FedServer, RoundResult  # noqa: E402
 
 SERVER_FIELDS = [f.name for f in dataclasses.fields(ServerConfig)]  # each one a parameter
 WAIT_LOG_S = 10.0  # while the server waits, one line per this many seconds says for what
+WAITING_EVERY_S = 10.0  # before its first round, a waiting status this often (a registration new to it: after 1 s)
 UNKNOWN_NODE = "_NODE_NAMESPACE_UNKNOWN_/_NODE_NAME_UNKNOWN_"  # a reader rmw's graph cannot name
 TELL_UNKNOWN_S = 1.0  # an agent id outside the fleet is told at most once per this many seconds
 NODE_PARAMS = {
@@ -114,7 +115,8 @@ class ServerNode(Node):
         self.matched = 0          # readers matched with the global topic, as last seen
         self.resent_for: set[tuple[int, str]] = set()  # (agent, nonce) the open phase's broadcast was re-sent for
         self.published_ack = ""   # the registrations the last broadcast named
-        self.stamped_at = 0       # the clock (ns) the last broadcast carried: each later than the one before
+        self.stamped_at = 0       # the clock (ns) the last broadcast or status carried: each later than the one before
+        self.waiting_at, self.waiting_ack = -1e9, ""  # when the last waiting status went out, and what it named
         self.absent: set[int] = set()  # missing agents whose node was no reader at a tick of this phase
         self.told_unknown = -1e9  # when an agent id outside the fleet was last told so
         self.throttled = RateLimitedLog(self.get_logger().info)
@@ -271,6 +273,7 @@ class ServerNode(Node):
                 self._give_up(f"round {self.server.state.round + 1} could not open: {why}")
             else:
                 self._say_waiting(f"open round {self.server.state.round + 1}: {why}")
+                self._tell_waiting()
             return
         if not (self.server.phase_complete() or time.monotonic() > self.deadline):
             self._resend_to_newcomers()
@@ -305,12 +308,23 @@ class ServerNode(Node):
         deadline (an agent waits for twice that, if longer than its server_timeout_s) and this
         clock (so a replayed copy is no sign of life), under the signature."""
         self.published_ack = self.registry.ack()
-        env = registration.acknowledged(env, self.published_ack)
-        env = registration.announcing(env, max(self.timeout, self.deadline - time.monotonic()))
-        self.stamped_at = max(time.time_ns(), self.stamped_at + 1)  # a clock set back or too coarse: still later
-        env = registration.stamped(env, self.stamped_at)
+        labels = self._life_labels(self.published_ack, max(self.timeout, self.deadline - time.monotonic()))
+        env = dataclasses.replace(env, extra={**env.extra, **labels})
         self.pub.publish(to_msg(self.signer.sign(env) if self.signer else env))
         self.matched = self.pub.get_subscription_count()
+
+    def _life_labels(self, ack: str, wait_s: float) -> dict[str, str]:
+        self.stamped_at = max(time.time_ns(), self.stamped_at + 1)  # a clock set back or too coarse: still later
+        return registration.life_labels(ack, wait_s, self.stamped_at)
+
+    def _tell_waiting(self) -> None:
+        """Before its first round nothing else tells the agents this server lives, and its
+        quorum may take longer than their server_timeout_s: a waiting status, every
+        WAITING_EVERY_S and soon after a registration new to it, names those it holds."""
+        ack, since = self.registry.ack(), time.monotonic() - self.waiting_at
+        if ack and since >= (WAITING_EVERY_S if ack == self.waiting_ack else 1.0):
+            self.waiting_at, self.waiting_ack = time.monotonic(), ack
+            self._publish_status(waiting=self._life_labels(ack, WAITING_EVERY_S))
 
     def _resend_to_newcomers(self) -> None:
         """A missing agent's node is back on the global topic since the phase's broadcast (a
@@ -349,10 +363,10 @@ class ServerNode(Node):
         if self.live:
             self.live.show(row, res, self.server.selected, self.server.agent_ids)
 
-    def _publish_status(self, refused: dict | None = None) -> None:
+    def _publish_status(self, refused: dict | None = None, waiting: dict[str, str] | None = None) -> None:
         st = self.server.state
         self.status.publish(String(data=status(st.round, sorted(self.registry.by_agent), dict(st.rejected), self.signer,
-                                               refused)))
+                                               refused, waiting)))
 
     def _stalled(self, grace_s: float = 0.0) -> bool:
         """No round opened and no phase closed for quorum_timeout_s (plus ``grace_s``)."""

@@ -29,16 +29,18 @@ signed fleet also refuses a broadcast without one). The clock is compared only w
 and the server never stamps one not later than its last; a server restarted with its clock
 set back makes the agents stop at their ``server_timeout_s``, never wait for ever. A copy
 held back and delivered late still counts once.
+
+The same three labels (``life_labels``) sign the server's waiting status before its first
+round (``status.py``): the one stretch in which it broadcasts nothing, for as long as its
+quorum takes.
 """
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 import re
+from collections.abc import Mapping
 from typing import NamedTuple
-
-from .envelope import Envelope
 
 ACK = "reg"  # label key of a broadcast: agent:nonce of every registration it answers
 WAIT = "wait"  # label key of a broadcast: seconds to its phase's deadline (round_timeout_s, changeable live)
@@ -120,38 +122,31 @@ def _pair(agent: int, nonce: str) -> str:
     return f"{agent}:{nonce}"
 
 
-def acknowledged(env: Envelope, ack: str) -> Envelope:
-    """``env`` naming the registrations ``ack`` (before it is signed)."""
-    return dataclasses.replace(env, extra={**env.extra, ACK: ack}) if ack else env
+def life_labels(ack: str, wait_s: float, at_ns: int) -> dict[str, str]:
+    """What the server puts under the signature of a broadcast or waiting status: the
+    registrations it answers, how soon it speaks again (by then the server broadcasts again,
+    the phase re-sent or the next one), and its clock."""
+    return {**({ACK: ack} if ack else {}), WAIT: str(math.ceil(wait_s)), SENT: str(at_ns)}
 
 
-def announcing(env: Envelope, wait_s: float) -> Envelope:
-    """``env`` saying that its phase's deadline is ``wait_s`` away (before it is signed): by
-    then the server broadcasts again, the phase re-sent or the next one."""
-    return dataclasses.replace(env, extra={**env.extra, WAIT: str(math.ceil(wait_s))})
-
-
-def announced_wait(env: Envelope) -> float:
-    """The deadline a broadcast announces, in seconds; 0 if it announces none (or no finite one)."""
+def announced_wait(labels: Mapping[str, str]) -> float:
+    """The deadline a broadcast's (or status's) labels announce, in seconds; 0 if none (or no
+    finite one)."""
     try:
-        wait = float(env.extra.get(WAIT, "0"))
-    except ValueError:
+        wait = float(labels.get(WAIT, "0"))
+    except (TypeError, ValueError):
         return 0.0
     return wait if math.isfinite(wait) and wait > 0 else 0.0
 
 
-def stamped(env: Envelope, at_ns: int) -> Envelope:
-    """``env`` carrying the server's clock (before it is signed)."""
-    return dataclasses.replace(env, extra={**env.extra, SENT: str(at_ns)})
+def stamp(labels: Mapping[str, str]) -> int | None:
+    """The server's clock the labels carry, in ns; None if none, or not 1-20 ASCII digits (a
+    value no clock gives, which would outrank every genuine one)."""
+    at = labels.get(SENT, "")
+    return int(at) if isinstance(at, str) and STAMP.fullmatch(at) else None
 
 
-def stamp(env: Envelope) -> int | None:
-    """The server's clock a broadcast carries, in ns; None if it carries none, or not 1-20
-    ASCII digits (a value no clock gives, which would outrank every genuine one)."""
-    at = env.extra.get(SENT, "")
-    return int(at) if STAMP.fullmatch(at) else None
-
-
-def answers(env: Envelope, agent: int, nonce: str) -> bool:
-    """The broadcast was issued for this agent process: it names its registration's nonce."""
-    return _pair(agent, nonce) in env.extra.get(ACK, "").split(",")
+def answers(labels: Mapping[str, str], agent: int, nonce: str) -> bool:
+    """The message was issued for this agent process: its labels name its registration's nonce."""
+    ack = labels.get(ACK, "")
+    return isinstance(ack, str) and _pair(agent, nonce) in ack.split(",")

@@ -5,33 +5,62 @@ otherwise wait for broadcasts for ever; the refusal tells it why, so it exits. A
 stops a robot, so it must come from the server: every status is signed with the server's
 key, and it names the agent and the nonce of the registration it answers, so replaying it
 stops neither another agent nor a later start of the same one.
+
+Before its first round the server broadcasts nothing, for as long as its quorum takes
+(``start_timeout_s`` + ``quorum_timeout_s``), longer than an agent's ``server_timeout_s``
+allows by default. So while it waits, its status says so (``waiting``: the labels of
+``registration.life_labels``, signed with the rest), and an agent whose registration it names
+takes a status later than any before as a sign of life, as it takes a broadcast.
 """
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
+from typing import Any
 
+from .registration import answers
 from .signing import SERVER, Signer, Verifier
 
 REFUSED = "refused"
+WAITING = "waiting"
 
 
 def status(rnd: int, registered: list[int], rejected: dict[str, int], signer: Signer | None,
-           refused: dict | None = None) -> str:
-    """The JSON text of a status; ``refused``: {agent, nonce, reason} of a registration."""
-    info = {"round": rnd, "registered": registered, "rejected": rejected, **({REFUSED: refused} if refused else {})}
+           refused: dict | None = None, waiting: dict[str, str] | None = None) -> str:
+    """The JSON text of a status; ``refused``: {agent, nonce, reason} of a registration;
+    ``waiting``: the life labels of a server waiting to open its first round."""
+    info = {"round": rnd, "registered": registered, "rejected": rejected, **({REFUSED: refused} if refused else {}),
+            **({WAITING: waiting} if waiting else {})}
     return json.dumps(signer.sign_fields(info) if signer else info)
 
 
 def refusal(text: str, agent: int, nonce: str, verifier: Verifier | None) -> tuple[str | None, str | None]:
     """(the server's reason for refusing this agent's registration ``nonce``, or None; why a
     refusal that names it was ignored, or None). Only a refusal naming both is verified."""
-    try:
-        info = json.loads(text)
+    def pick(info: dict) -> str | None:
         refused = info.get(REFUSED) or {}
         mine = refused.get("agent") == agent and refused.get("nonce") == nonce
+        return str(refused.get("reason") or "no reason given") if mine else None
+    return _addressed(text, verifier, "refusal", pick)
+
+
+def waiting_labels(text: str, agent: int, nonce: str, verifier: Verifier | None) -> tuple[dict | None, str | None]:
+    """(the life labels of a waiting status that names this agent's registration ``nonce``, or
+    None; why one that names it was ignored, or None). Only one naming it is verified."""
+    def pick(info: dict) -> dict | None:
+        labels = info.get(WAITING)
+        return labels if isinstance(labels, dict) and answers(labels, agent, nonce) else None
+    return _addressed(text, verifier, "waiting status", pick)
+
+
+def _addressed(text: str, verifier: Verifier | None, what: str, pick: Callable[[dict], Any]) -> tuple[Any, str | None]:
+    """(what ``pick`` finds addressed to this agent in a status, or None; why it was ignored)."""
+    try:
+        info = json.loads(text)
+        found = pick(info)
     except (ValueError, AttributeError):
         return None, None  # not a status of this protocol: nothing addressed to this agent
-    if not mine:
+    if found is None:
         return None, None
-    forged = verifier.check_fields(info, SERVER, "refusal") if verifier else None
-    return (None, forged) if forged else (str(refused.get("reason") or "no reason given"), None)
+    forged = verifier.check_fields(info, SERVER, what) if verifier else None
+    return (None, forged) if forged else (found, None)
