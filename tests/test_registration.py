@@ -380,12 +380,39 @@ def test_an_agent_takes_a_waiting_status_naming_it_as_a_sign_of_life_once():
     taken = n.heard_at
     assert taken > before and n.server_wait_s == 10.0 and not n.done
     n._on_status(st())                                   # replayed
-    for bad in ('{"waiting": [1]}', '{"waiting": {"reg": 5}}', '{"waiting": "0:%s"}' % NONCES[0], "[]", "x"):
+    for bad in ('{"waiting": [1]}', '{"waiting": {"reg": 5}}', '{"waiting": "0:%s"}' % NONCES[0], "[]", "x",
+                "[" * 100000 + "]" * 100000, '{"refused": "x"}', '{"pad": "%s"}' % ("x" * (1 << 20))):
         n._on_status(String(data=bad))
-    assert n.heard_at == taken and not n.done
+    assert n.heard_at == taken and not n.done and n.log == []
+    n.verifier = types.SimpleNamespace(check_fields=lambda info, who, what: None)  # a signed fleet: genuine
+    mine = f"0:{NONCES[0]}"
+    for labels in ({"reg": mine, "at": 5, "wait": "10"}, {"reg": mine, "wait": "10"},
+                   {"reg": mine, "at": "1" + "0" * 30}):  # no stamp a clock gives: no sign of life
+        n._on_status(String(data=json.dumps({"waiting": labels})))
+    for i, wait in enumerate(([1], "1" + "0" * 4000, 10 ** 4000, "nan")):  # a wait no one can take: none
+        n.server_wait_s = 5.0
+        n._on_status(String(data=json.dumps({"waiting": {"reg": mine, "at": f"17000000000000000{10 + i}",
+                                                         "wait": wait}})))
+        assert n.server_wait_s == 0.0 and n.server_at == int(f"17000000000000000{10 + i}")
+    assert n.log == [] and not n.done
+    taken = n.heard_at
     n.verifier = types.SimpleNamespace(check_fields=lambda info, who, what: f"forged: {what} not signed by {who}")
-    n._on_status(st(at="1700000000000000002"))
+    n._on_status(st(at="1700000000000000009"))
     assert n.heard_at == taken and any("ignored waiting status: forged: waiting status" in x for x in n.log)
+
+
+def test_a_waiting_status_that_has_lost_an_agents_registration_makes_it_register_again():
+    """Replayed old registrations can push an agent's nonce out of the server's HELD; a waiting
+    server broadcasts nothing that would tell the agent, so its status does."""
+    from std_msgs.msg import String
+    n = agent_node(heard=0)
+    n.registered_at -= 60.0
+    n._on_status(String(data=json.dumps({"waiting": {"reg": f"0:{NONCES[1]}", "at": "5", "wait": "10"}})))
+    assert len(n.register.sent) == 1
+    n._on_status(String(data=json.dumps({"round": 0, "registered": [0]})))  # no waiting server: nothing
+    n.registered_at -= 60.0
+    n._on_status(String(data=json.dumps({"round": 0, "registered": [0]})))
+    assert len(n.register.sent) == 1
 
 
 def test_a_signed_waiting_status_is_verified_end_to_end():
@@ -409,3 +436,23 @@ def test_a_signed_waiting_status_is_verified_end_to_end():
     assert agent.heard_at == before
     agent._on_status(String(data=genuine))
     assert agent.heard_at > before and agent.server_at == int(json.loads(genuine)["waiting"]["at"])
+
+
+def test_the_round_loop_says_it_waits_until_its_first_round_opens_and_never_after():
+    import time
+
+    from fednpg_server_node.config import ServerConfig
+    n = server_node()
+    n.done, n.opened, n.iterations, n.recorder_node, n.quorum_timeout = False, False, 5, "", 0.0
+    n.cfg = ServerConfig(min_agents=2)
+    n.t_start = n.progress_at = n.last_wait_log = time.monotonic()
+    n.health = None
+    register(n, 0, NONCES[0])
+    n._tick()                                        # agent 1 missing: round 1 cannot open
+    assert len(n.status.sent) == 1 and "waiting" in json.loads(n.status.sent[0].data) and n.pub.sent == []
+    register(n, 1, NONCES[1])
+    n._tick()                                        # both here: round 1 opens
+    assert n.opened and len(n.pub.sent) == 1
+    n.waiting_at -= 100.0
+    n._tick()
+    assert all("waiting" not in json.loads(m.data) for m in n.status.sent[1:])

@@ -329,7 +329,7 @@ def test_an_early_agent_waits_for_a_server_still_gathering_its_quorum(tmp_path):
         fed.start("agent_0", "fednpg_agent_node.node", write_params(out / "params" / "agent_0.yaml",
                                                                    {**agent_p, "server_timeout_s": 2.0}))
         wait_for(lambda: "publishing on" in log(), 60, "agent 0 to start")
-        time.sleep(4 * 2.0)
+        time.sleep(2 * WAITING_EVERY_S + 4)  # past what one status buys: the server repeats it
         assert fed.alive() == ["server", "agent_0"], log()
         fed.stop(["server"])
         gone = time.monotonic()

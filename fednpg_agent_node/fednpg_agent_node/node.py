@@ -35,7 +35,7 @@ from msgs_adapter.node_main import SHARED_PARAMS, guarded, keys, run_node, subsc
 from msgs_adapter.params import declare, peek, refuse_changes  # noqa: E402
 from msgs_adapter.registration import announced_wait, answers, stamp  # noqa: E402
 from msgs_adapter.signing import SERVER, principal  # noqa: E402
-from msgs_adapter.status import refusal, waiting_labels  # noqa: E402
+from msgs_adapter.status import WAITING, parse_status, refusal, waiting_labels  # noqa: E402
 from msgs_adapter.telemetry import OK, WARN, Telemetry  # noqa: E402
 from msgs_adapter.throttle import RateLimitedLog  # noqa: E402
 
@@ -56,7 +56,8 @@ NODE_PARAMS = {
     "server_timeout_s": (1800.0, ParamDoc("exit with an error when no broadcast (or, before round 1, waiting "
                                           "status) naming this agent's registration came for this long (its "
                                           "server is gone, or finished before it started), "
-                                          "or for twice the phase deadline the last broadcast announced if longer "
+                                          "or for twice the phase deadline the last broadcast (or status) "
+                                          "announced if longer "
                                           "(round_timeout_s raised at run time); more than the server's "
                                           "start_timeout_s and round_timeout_s; 0: wait for ever")),
     **SHARED_PARAMS,
@@ -104,7 +105,7 @@ class AgentNode(Node):
         self.registered_at = self.heard_at = time.monotonic()
         self.server_wait_s = 0.0  # the phase deadline the server's last broadcast announced
         self.server_at = 0        # the latest server clock (at=) a broadcast carried
-        self.heard_any = False    # a broadcast naming this registration came
+        self.named = False        # a broadcast or waiting status naming this registration came
         self.done, self.failure = False, None
         if self.server_timeout_s:
             self.create_timer(1.0, self._check_server)
@@ -183,37 +184,40 @@ class AgentNode(Node):
         if silent > max(self.server_timeout_s, 2 * self.server_wait_s):
             # before its first round a live server says it waits (its status, every 10 s), once it
             # holds this registration: silence then may also mean it never heard it
-            first = "" if self.heard_any else ", or it has not heard this agent's registration"
+            first = "" if self.named else ", or it has not heard this agent's registration"
             self.failure, self.done = (f"no broadcast or waiting status naming agent {self.agent.id}'s registration "
                                        f"for {silent:.0f} s "
                                        f"(server_timeout_s={self.server_timeout_s:g}, last phase deadline announced "
                                        f"{self.server_wait_s:g} s): its server is gone or its run has finished"
                                        f"{first}"), True
 
-    def _alive(self, labels: dict[str, str]) -> bool:
-        """Whether a broadcast's or waiting status's labels are a sign of the server's life, and
-        if so, take it. A replay (an old at=) is none; a signed fleet's server stamps them all."""
+    def _alive(self, labels: dict[str, str]) -> None:
+        """Take a broadcast's or waiting status's labels (naming this registration) as a sign of
+        the server's life, unless a replay (an old at=); a signed fleet's server stamps them all."""
         at = stamp(labels)
-        fresh = at > self.server_at if at is not None else self.verifier is None
-        if fresh:
-            self.heard_at, self.server_wait_s = time.monotonic(), announced_wait(labels)
+        if at > self.server_at if at is not None else self.verifier is None:
+            self.heard_at, self.server_wait_s, self.named = time.monotonic(), announced_wait(labels), True
             if at is not None:
                 self.server_at = at
-        return fresh
 
     @guarded
     def _on_status(self, msg: String) -> None:
-        reason, ignored = refusal(msg.data, self.agent.id, self.nonce, self.verifier)
+        info = parse_status(msg.data)
+        if info is None:
+            return  # not a status of this protocol: nothing addressed to this agent
+        reason, ignored = refusal(info, self.agent.id, self.nonce, self.verifier)
         if ignored:
             self.throttled.say("refusal " + ignored.split(":")[0], f"ignored refusal: {ignored}")  # apart from broadcasts
         if reason:
             self.failure, self.done = f"the server refused agent {self.agent.id}'s registration: {reason}", True
             return
-        labels, ignored = waiting_labels(msg.data, self.agent.id, self.nonce, self.verifier)
+        labels, ignored = waiting_labels(info, self.agent.id, self.nonce, self.verifier)
         if ignored:
             self.throttled.say("waiting " + ignored.split(":")[0], f"ignored waiting status: {ignored}")
         elif labels is not None:
             self._alive(labels)  # the server waits for its quorum to open round 1
+        elif WAITING in info:  # a waiting server not naming it lost its registration (pushed out of HELD)
+            self._register_again()
 
     def close(self) -> None:
         self.pub.wait_for_all_acked(rclpy.duration.Duration(seconds=10))
@@ -232,9 +236,8 @@ class AgentNode(Node):
                                                f"replay from before this agent started)")
                 self._register_again()
                 return
-            # a replay of an older round (refused below) is no sign of life
-            if env.round >= self.agent.heard and self._alive(env.extra):
-                self.heard_any = True
+            if env.round >= self.agent.heard:  # a replay of an older round (refused below) is no sign of life
+                self._alive(env.extra)
             if env.extra.get("done") == "1" and env.round > self.agent.heard:  # an old done is a replay
                 self.get_logger().info(f"server finished after round {env.round - 1}: shutting down")
                 self.done = True

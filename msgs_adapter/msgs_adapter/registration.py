@@ -132,9 +132,10 @@ def life_labels(ack: str, wait_s: float, at_ns: int) -> dict[str, str]:
 def announced_wait(labels: Mapping[str, str]) -> float:
     """The deadline a broadcast's (or status's) labels announce, in seconds; 0 if none (or no
     finite one)."""
+    wait = labels.get(WAIT, "0")
     try:
-        wait = float(labels.get(WAIT, "0"))
-    except (TypeError, ValueError):
+        wait = float(wait) if isinstance(wait, str) else 0.0
+    except ValueError:
         return 0.0
     return wait if math.isfinite(wait) and wait > 0 else 0.0
 

@@ -10,12 +10,13 @@ Before its first round the server broadcasts nothing, for as long as its quorum 
 (``start_timeout_s`` + ``quorum_timeout_s``), longer than an agent's ``server_timeout_s``
 allows by default. So while it waits, its status says so (``waiting``: the labels of
 ``registration.life_labels``, signed with the rest), and an agent whose registration it names
-takes a status later than any before as a sign of life, as it takes a broadcast.
+takes a status later than any before as a sign of life, as it takes a broadcast. Its clock
+then binds the agent from that first status on: a server restarted before round 1 with its
+clock set back makes its agents stop at their ``server_timeout_s``, as after a broadcast.
 """
 from __future__ import annotations
 
 import json
-from collections.abc import Callable
 from typing import Any
 
 from .registration import answers
@@ -23,6 +24,7 @@ from .signing import SERVER, Signer, Verifier
 
 REFUSED = "refused"
 WAITING = "waiting"
+MAX_STATUS_CHARS = 1 << 20  # a status longer than this is not read (an honest one names each agent's few nonces)
 
 
 def status(rnd: int, registered: list[int], rejected: dict[str, int], signer: Signer | None,
@@ -34,32 +36,36 @@ def status(rnd: int, registered: list[int], rejected: dict[str, int], signer: Si
     return json.dumps(signer.sign_fields(info) if signer else info)
 
 
-def refusal(text: str, agent: int, nonce: str, verifier: Verifier | None) -> tuple[str | None, str | None]:
-    """(the server's reason for refusing this agent's registration ``nonce``, or None; why a
-    refusal that names it was ignored, or None). Only a refusal naming both is verified."""
-    def pick(info: dict) -> str | None:
-        refused = info.get(REFUSED) or {}
-        mine = refused.get("agent") == agent and refused.get("nonce") == nonce
-        return str(refused.get("reason") or "no reason given") if mine else None
-    return _addressed(text, verifier, "refusal", pick)
-
-
-def waiting_labels(text: str, agent: int, nonce: str, verifier: Verifier | None) -> tuple[dict | None, str | None]:
-    """(the life labels of a waiting status that names this agent's registration ``nonce``, or
-    None; why one that names it was ignored, or None). Only one naming it is verified."""
-    def pick(info: dict) -> dict | None:
-        labels = info.get(WAITING)
-        return labels if isinstance(labels, dict) and answers(labels, agent, nonce) else None
-    return _addressed(text, verifier, "waiting status", pick)
-
-
-def _addressed(text: str, verifier: Verifier | None, what: str, pick: Callable[[dict], Any]) -> tuple[Any, str | None]:
-    """(what ``pick`` finds addressed to this agent in a status, or None; why it was ignored)."""
+def parse_status(text: str) -> dict | None:
+    """A status as a JSON object, or None: too long, not JSON (or nested past the parser's
+    depth), or not an object. Parsed once for every reader below."""
+    if len(text) > MAX_STATUS_CHARS:
+        return None
     try:
         info = json.loads(text)
-        found = pick(info)
-    except (ValueError, AttributeError):
-        return None, None  # not a status of this protocol: nothing addressed to this agent
+    except (ValueError, RecursionError):
+        return None
+    return info if isinstance(info, dict) else None
+
+
+def refusal(info: dict, agent: int, nonce: str, verifier: Verifier | None) -> tuple[str | None, str | None]:
+    """(the server's reason for refusing this agent's registration ``nonce``, or None; why a
+    refusal that names it was ignored, or None). Only a refusal naming both is verified."""
+    refused = info.get(REFUSED)
+    mine = isinstance(refused, dict) and refused.get("agent") == agent and refused.get("nonce") == nonce
+    return _verified(info, str(refused.get("reason") or "no reason given") if mine else None, verifier, "refusal")
+
+
+def waiting_labels(info: dict, agent: int, nonce: str, verifier: Verifier | None) -> tuple[dict | None, str | None]:
+    """(the life labels of a waiting status that names this agent's registration ``nonce``, or
+    None; why one that names it was ignored, or None). Only one naming it is verified."""
+    labels = info.get(WAITING)
+    mine = isinstance(labels, dict) and answers(labels, agent, nonce)
+    return _verified(info, labels if mine else None, verifier, "waiting status")
+
+
+def _verified(info: dict, found: Any, verifier: Verifier | None, what: str) -> tuple[Any, str | None]:
+    """(``found``, None) if the status carrying it is the server's; (None, why) if not."""
     if found is None:
         return None, None
     forged = verifier.check_fields(info, SERVER, what) if verifier else None
