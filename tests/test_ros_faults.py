@@ -362,7 +362,8 @@ def test_an_agent_whose_server_never_comes_exits_with_the_reason(tmp_path):
     finally:
         fed.stop()
         fed.clean_shm()
-    for name, message in (("agent_0", "fednpg_agent: error: no broadcast or waiting status naming agent 0's registration for "),
+    for name, message in (("agent_0", "fednpg_agent: error: no broadcast or waiting status naming agent 0's "
+                                      "registration for "),
                           ("agent_neg", "fednpg_agent: error: server_timeout_s must be non-negative")):
         log = (out / "logs" / f"{name}.log").read_text()
         assert fed.procs[name].returncode == 2 and "Traceback" not in log, log

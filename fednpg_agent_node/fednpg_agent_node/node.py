@@ -103,8 +103,8 @@ class AgentNode(Node):
         self.registration = String(data=self._signed(info))
         self.register.publish(self.registration)
         self.registered_at = self.heard_at = time.monotonic()
-        self.server_wait_s = 0.0  # the phase deadline the server's last broadcast announced
-        self.server_at = 0        # the latest server clock (at=) a broadcast carried
+        self.server_wait_s = 0.0  # the wait the server's last broadcast or waiting status announced
+        self.server_at = 0        # the latest server clock (at=) a broadcast or waiting status carried
         self.named = False        # a broadcast or waiting status naming this registration came
         self.done, self.failure = False, None
         if self.server_timeout_s:
@@ -195,7 +195,8 @@ class AgentNode(Node):
         """Take a broadcast's or waiting status's labels (naming this registration) as a sign of
         the server's life, unless a replay (an old at=); a signed fleet's server stamps them all."""
         at = stamp(labels)
-        if at > self.server_at if at is not None else self.verifier is None:
+        fresh = at > self.server_at if at is not None else self.verifier is None
+        if fresh:
             self.heard_at, self.server_wait_s, self.named = time.monotonic(), announced_wait(labels), True
             if at is not None:
                 self.server_at = at

@@ -321,8 +321,11 @@ class ServerNode(Node):
         """Before its first round nothing else tells the agents this server lives, and its
         quorum may take longer than their server_timeout_s: a waiting status, every
         WAITING_EVERY_S and soon after a registration new to it, names those it holds."""
-        ack, since = self.registry.ack(), time.monotonic() - self.waiting_at
-        if ack and since >= (WAITING_EVERY_S if ack == self.waiting_ack else 1.0):
+        since = time.monotonic() - self.waiting_at
+        if since < 1.0:  # every tick (50 a second) comes here: the registrations are joined at most once a second
+            return
+        ack = self.registry.ack()
+        if ack and (since >= WAITING_EVERY_S or ack != self.waiting_ack):
             self.waiting_at, self.waiting_ack = time.monotonic(), ack
             self._publish_status(waiting=self._life_labels(ack, WAITING_EVERY_S))
 

@@ -5,8 +5,9 @@
 Reads every complete run of the five experiments (refreshing each one's summary.json and
 plots, as run.py does when a set ends) and writes ``OUT/BUDGET/report.md``: Table 2 for
 Swimmer and Hopper with the paper's numbers beside ours (the default step rule and Algorithm
-1's own; the linear mean and, where the budget runs it, the paper's Tanh output), Figure 3's rewards and uplink, Figure 4's selection drop, the runs' step evidence
-(KL, line search, critic), wall time, and the verdicts. It can run while run.py works: runs
+1's own; the linear mean and, where the budget runs it, the paper's Tanh output), Figure 3's
+rewards and uplink, Figure 4's selection drop, the runs' step evidence (KL, line search,
+critic), wall time, and the verdicts. It can run while run.py works: runs
 still going are left out and each table says how many seeds it holds.
 
 Why a script: 50 runs make a table by hand error-prone, and a verdict should follow one
@@ -195,7 +196,8 @@ def table2(exp: Experiment, env: str) -> list[str]:
         lines.append(f"| {n} | {exp.finals(agents=n, algo='fednpg-cg')} | {exp.paper(agents=n, algo='fednpg-cg')} "
                      f"| {exp.finals(agents=n, algo='admm')} | {exp.paper(agents=n, algo='admm')} | "
                      + "".join(f"{c} | " for c in cells)
-                     + f"{_bytes(exp.config(agents=n, algo='admm'))} | {_bytes(exp.config(agents=n, algo='fednpg-cg'))} |")
+                     + f"{_bytes(exp.config(agents=n, algo='admm'))} "
+                     f"| {_bytes(exp.config(agents=n, algo='fednpg-cg'))} |")
     return lines + [""]
 
 
