@@ -312,10 +312,13 @@ def test_a_monitor_on_the_topics_is_not_taken_for_the_recorder(tmp_path):
 def test_an_early_agent_waits_for_a_server_still_gathering_its_quorum(tmp_path):
     """Before round 1 the server broadcasts nothing while it waits for its agents, for longer
     than an agent's server_timeout_s may be: its signed waiting status keeps agent 0 (timeout
-    2 s) from giving up while agent 1 never comes; with the server gone, the agent stops within
-    twice the status interval, with the reason."""
+    below the status interval) from giving up while agent 1 never comes; with the server gone,
+    the agent stops within twice the status interval, with the reason."""
     from fednpg_server_node.node import WAITING_EVERY_S
 
+    # the first status must come within the timeout: discovery both ways plus the server's 1 s
+    # reaction to a registration took over 2 s on a CI machine, so 2 s made the test flaky
+    timeout_s = WAITING_EVERY_S / 2
     domain = fresh_domain()
     cfg = from_dict({"env": "Swimmer-v4", "agents": 2, "iterations": 1, "steps": 300})
     out = tmp_path / "run"
@@ -327,9 +330,10 @@ def test_an_early_agent_waits_for_a_server_still_gathering_its_quorum(tmp_path):
     try:
         fed.start("server", "fednpg_server_node.node", write_params(out / "params" / "server.yaml", server_p))
         fed.start("agent_0", "fednpg_agent_node.node", write_params(out / "params" / "agent_0.yaml",
-                                                                   {**agent_p, "server_timeout_s": 2.0}))
+                                                                   {**agent_p, "server_timeout_s": timeout_s}))
         wait_for(lambda: "publishing on" in log(), 60, "agent 0 to start")
-        time.sleep(2 * WAITING_EVERY_S + 4)  # past what one status buys: the server repeats it
+        # one status, taken before timeout_s, buys 2 * WAITING_EVERY_S: surviving past both needs a repeat
+        time.sleep(2 * WAITING_EVERY_S + timeout_s + 2)
         assert fed.alive() == ["server", "agent_0"], log()
         fed.stop(["server"])
         gone = time.monotonic()
