@@ -6,6 +6,7 @@ tell the genuine messages it hears from its own), and it records whatever crosse
 besides junk and forgeries it replays the run's own signed messages: a real global, update,
 probe, trial, registration, and edited copies of them. Each global of a new round sets off one
 flood of every attack, counted by name in ``sent``; a test asserts what the fleet made of it.
+Before round 1 it has the server's waiting status to replay and edit (``forged_waiting``).
 """
 from __future__ import annotations
 
@@ -25,7 +26,9 @@ from std_msgs.msg import Float64MultiArray, String
 from msgs_adapter import qos
 from msgs_adapter.codec import from_msg, to_msg
 from msgs_adapter.envelope import Envelope, EnvelopeError, checksum, make
+from msgs_adapter.registration import SENT, WAIT
 from msgs_adapter.signing import RUN, SIG, Signer, Verifier
+from msgs_adapter.status import MAX_STATUS_CHARS, WAITING, parse_status
 
 from rosutil import Probe
 
@@ -179,11 +182,8 @@ class Rogue:
         self._register("registration: replayed, its nonce edited", {**info, "nonce": "0" * 16})
 
     def _on_status(self, msg: String) -> None:
-        try:
-            info = json.loads(msg.data)
-        except ValueError:
-            return
-        if isinstance(info, dict) and self.genuine.check_fields(info, "server", "status") is None:
+        info = parse_status(msg.data)  # its own junk too
+        if info is not None and self.genuine.check_fields(info, "server", "status") is None:
             self.status = info
 
     def _heard(self, topic: str, msg: Float64MultiArray) -> None:
@@ -278,6 +278,22 @@ class Rogue:
         for info in texts:
             self.fake_status.publish(String(data=json.dumps(info)))
             self.sent["refusal of an agent"] += 1
+
+    def forged_waiting(self) -> None:
+        """The server's last waiting status as it is, and with a later clock and a 10^5 s wait:
+        taken, either would keep a robot waiting for a server that is gone. And junk: past the
+        size cap, and nested past the parser's depth."""
+        real = self.status
+        labels = {**real[WAITING], SENT: str(int(real[WAITING][SENT]) + 10**12), WAIT: "100000"}
+        later = {**real, WAITING: labels}
+        bare = {k: v for k, v in later.items() if k not in (SIG, RUN)}
+        texts = {"replayed verbatim": json.dumps(real), "later, a real signature": json.dumps(later),
+                 "later, unsigned": json.dumps(bare), "later, own key": json.dumps(self.key.sign_fields(bare)),
+                 "past the size cap": json.dumps({**later, "pad": "x" * MAX_STATUS_CHARS}),
+                 "nested past the parser's depth": "[" * 100_000 + "]" * 100_000}
+        for how, text in texts.items():
+            self.fake_status.publish(String(data=text))
+            self.sent[f"waiting status: {how}"] += 1
 
     def _breakage(self, g: Envelope, topic: str) -> None:
         """Each of BREAKAGE on a message fit for ``topic``: a global, or an update."""
