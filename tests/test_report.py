@@ -120,3 +120,19 @@ def test_the_tanh_output_gets_its_own_columns_and_verdicts_only_where_it_is_run(
                                   for ln in tanh)
     assert any(ln == "- Target, Hopper, Tanh output, N = 8 FedNPG-ADMM >= the paper's: 2609 ± 1 (2 seeds) against "
                "2719: short by 110.0 (4.0%)" for ln in tanh)
+
+
+def test_a_claim_is_given_only_where_the_budget_runs_both_sides():
+    """The horizon budget runs the Tanh output at N = 8 ADMM only: its one line is the target,
+    not claims that would read "not run yet" for ever."""
+    hopper = rp.Experiment({"configs": [
+        *(_config({"agents": n, "algo": a}, [2000.0, 2100.0], {"mean": 2719.0, "std": 173.0})
+          for n in (1, 8) for a in ("admm", "fednpg-cg")),
+        _config({"agents": 8, "algo": "admm", "mean_output": "tanh"}, [2400.0, 1500.0])]})
+    table = rp.Experiment({"configs": [_config({"agents": n, "algo": a}, []) for n in (1, 8) for a in ("admm", "fednpg-cg")]})
+    fig = rp.Experiment({"configs": [_config({"algo": a}, []) for a in ("admm", "fednpg-cg", "fedppo")]})
+    select = rp.Experiment({"configs": [_config({"fraction": f}, []) for f in (1.0, 0.75, 0.5)]})
+    lines = rp.verdicts({"table2_swimmer": table, "table2_hopper": hopper, **{name: fig for name in rp.FIG3},
+                         rp.SELECTION: select})
+    assert [ln.split(":")[0] for ln in lines if "Tanh" in ln] == ["- Target, Hopper, Tanh output, N = 8 FedNPG-ADMM >= the paper's"]
+    assert sum(ln.startswith("- Hopper, N = ") for ln in lines) == 2  # the linear mean's claims stay

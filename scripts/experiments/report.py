@@ -178,6 +178,11 @@ def runs_any(exp: Experiment, **setting: Any) -> bool:
     return any(all(c["settings"].get(k) == v for k, v in setting.items()) for c in exp.configs)
 
 
+def runs_all(exp: Experiment, setting: dict[str, str], *points: dict[str, Any]) -> bool:
+    """The budget runs every one of ``points`` under ``setting``: a claim needs both its sides."""
+    return all(exp.config(**p, **setting) for p in points)
+
+
 def outputs(exp: Experiment) -> list[tuple[dict[str, str], str]]:
     """The output functions ``exp`` runs, each with its label for a verdict line."""
     return [(o, label) for o, label in OUTPUTS if runs_any(exp, **o)]
@@ -254,12 +259,15 @@ def verdicts(exps: dict[str, Experiment]) -> list[str]:
         exp, env = exps[name], name.split("_")[1].capitalize()
         for out, label in outputs(exp):
             for n in sorted({c["settings"]["agents"] for c in exp.configs}):
-                lines.append(f"- {env}{label}, N = {n}, ADMM within FedNPG's spread: "
-                             + within_spread(exp.finals(agents=n, algo="admm", **out),
-                                             exp.finals(agents=n, algo="fednpg-cg", **out)))
+                if runs_all(exp, out, {"agents": n, "algo": "admm"}, {"agents": n, "algo": "fednpg-cg"}):
+                    lines.append(f"- {env}{label}, N = {n}, ADMM within FedNPG's spread: "
+                                 + within_spread(exp.finals(agents=n, algo="admm", **out),
+                                                 exp.finals(agents=n, algo="fednpg-cg", **out)))
             for algo in ("admm", "fednpg-cg"):
-                lines.append(f"- {env}{label}, {ALGO_NAMES[algo]}, N = 8 above N = 1: "
-                             + above(exp.finals(agents=8, algo=algo, **out), exp.finals(agents=1, algo=algo, **out)))
+                if runs_all(exp, out, {"agents": 8, "algo": algo}, {"agents": 1, "algo": algo}):
+                    lines.append(f"- {env}{label}, {ALGO_NAMES[algo]}, N = 8 above N = 1: "
+                                 + above(exp.finals(agents=8, algo=algo, **out),
+                                         exp.finals(agents=1, algo=algo, **out)))
     for f in (0.75, 0.5):
         lines.append(f"- Selection at {f:.0%}, drop < 6%: "
                      + selection_drop(exps[SELECTION].finals(fraction=f), exps[SELECTION].finals(fraction=1.0)))

@@ -9,10 +9,10 @@ description: >-
   instead of 0-9.
   horizon budget cuts: N = 1 and 8 only (N = 2 and 4 did not fit), the paper's 2000
   iterations, seeds 0-2, and fednpg-cg at 10 CG iterations (TRPO's count) instead of to
-  tolerance; each under our linear mean (the default) and the paper's "Output function: Tanh"
-  (mean_output tanh). A 400-round screen found Tanh ends the linear mean's plateau of falls on
-  seed 0; at the horizon seed 1 fell below its linear twin, so the Tanh runs come after the
-  linear set in the plan.
+  tolerance; and N = 8 ADMM under the paper's "Output function: Tanh" (mean_output tanh). A
+  400-round screen found Tanh ends the linear mean's plateau of falls on seed 0; at the horizon
+  seed 1 fell below its linear twin (1,537 against 1,995), so Tanh's N = 1 and FedNPG runs were
+  cut from the plan (about 4.6 core-hours) and its ADMM runs come after the linear set.
 base:
   env: Hopper-v4
   keep_checkpoints: 1
@@ -28,7 +28,7 @@ budgets:
     seeds: [0, 1, 2]
     grid:
       - {agents: [1, 8], algo: [admm, fednpg-cg]}
-      - {agents: [8, 1], algo: [admm, fednpg-cg], mean_output: [tanh]}
+      - {agents: [8], algo: [admm], mean_output: [tanh]}
 paper:
   source: Table 2, final rewards (mean +- std over seeds 0-9, 2000 iterations)
   values:
