@@ -13,8 +13,9 @@ lives in its own venv (``.venv-bench``, made on first use), never in the project
   update, so both sides learn from N x T samples a round (use its own ``--out``).
 - Each run is a subprocess into OUT/TASK/LEARNER/seedK with a metrics.csv of one row per
   update (the mean return of the episodes completed in that batch, on both sides).
-  A finished run leaves ``done``; a rerun skips it and restarts an unfinished one, so the
-  benchmark resumes across sessions at run granularity.
+  A finished run leaves ``done``; a rerun skips it and continues an unfinished one from its
+  last resume point (ours bit for bit, sb3-contrib's with new episodes:
+  scripts/bench_sb3_trpo.py), or restarts it if it stopped before its first.
 - Runs start seed by seed (all of seed 0 first), longest first, ``--jobs`` at a time, each
   with one torch thread.
 - The report (OUT/summary.md, summary.json, OUT/TASK.png) gives per learner the final
@@ -38,6 +39,7 @@ import numpy as np
 
 from fednpg.diagnostics import final, step_diagnostics
 from fednpg.plot import _filled, band, read_metrics
+from fednpg.simulate import latest_resume_point
 from fednpg_agent_node.config import task_defaults
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -59,14 +61,23 @@ def ensure_bench_venv() -> Path:
     return py
 
 
+def resumable(run: Path, learner: str) -> bool:
+    """The stopped run has a resume point: sb3-contrib's saved model, or our checkpoints."""
+    return (run / "model.zip").is_file() if learner == "sb3-trpo" else latest_resume_point(run) is not None
+
+
 def command(task: str, learner: str, seed: int, timesteps: int, run: Path, sets: list[str],
-            agents: int = 1) -> list[str]:
+            agents: int = 1, resume: bool = False) -> list[str]:
     t = task_defaults(task)
     if learner == "sb3-trpo":
         return [str(BENCH_VENV / "bin" / "python"), str(ROOT / "scripts" / "bench_sb3_trpo.py"), "--env", task,
                 "--seed", str(seed), "--timesteps", str(timesteps), "--steps", str(t["steps"]),
-                "--hidden", ",".join(map(str, t["hidden"])), "--envs", str(agents), "--out", str(run)]
+                "--hidden", ",".join(map(str, t["hidden"])), "--envs", str(agents), "--out", str(run),
+                *(["--resume"] if resume else [])]
     rounds = math.ceil(timesteps / (t["steps"] * agents))
+    if resume:  # its config.yaml holds the rest
+        return [sys.executable, "-m", "fednpg.cli", "simulate", "--out", str(run), "--resume",
+                "--iterations", str(rounds), "--quiet"]
     algo, *variants = learner.split("+")
     sets = [*sets, *(kv for v in variants for kv in VARIANTS[v])]
     return [sys.executable, "-m", "fednpg.cli", "simulate", "--env", task, "--agents", str(agents), "--algo", algo,
@@ -81,17 +92,18 @@ def run_all(plan: list[tuple[str, str, int]], timesteps: int, out: Path, jobs: i
         run = out / task / learner / f"seed{seed}"
         if (run / "done").is_file():
             continue
-        if run.exists():
-            shutil.rmtree(run)  # stopped partway: start again (runs resume as a whole)
-        todo.append((task, learner, seed, run))
+        resume = run.exists() and resumable(run, learner)
+        if run.exists() and not resume:
+            shutil.rmtree(run)  # stopped before its first resume point: start again
+        todo.append((task, learner, seed, run, resume))
     running: list[tuple[subprocess.Popen, Path, str, float]] = []
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
     while todo or running:
         while todo and len(running) < jobs:
-            task, learner, seed, run = todo.pop(0)
+            task, learner, seed, run, resume = todo.pop(0)
             run.parent.mkdir(parents=True, exist_ok=True)
-            log = open(run.parent / f"seed{seed}.log", "w")
-            proc = subprocess.Popen(command(task, learner, seed, timesteps, run, sets, agents), stdout=log,
+            log = open(run.parent / f"seed{seed}.log", "a" if resume else "w")
+            proc = subprocess.Popen(command(task, learner, seed, timesteps, run, sets, agents, resume), stdout=log,
                                     stderr=subprocess.STDOUT, env=env, cwd=ROOT)
             running.append((proc, run, f"{task} {learner} seed {seed}", time.time()))
             print(f"started {running[-1][2]}", flush=True)
