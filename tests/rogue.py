@@ -124,6 +124,7 @@ class Rogue:
         self.captured: dict[str, tuple[str, Envelope]] = {}  # signature -> (topic, the signed message)
         self.registrations: dict[int, dict] = {}             # agent -> its real, signed registration
         self.status: dict | None = None                      # the server's latest signed status
+        self.waiting: dict | None = None                     # ... of those saying it waits for its quorum
         self.flooded: set[int] = set()                       # rounds whose global set off a flood
         self.own_subscribers = 0  # the most readers its own topic had: a hijacked slot would make it 1
         self.unmatched: set[str] = set()  # topics a flood went to before every reader had matched
@@ -185,6 +186,8 @@ class Rogue:
         info = parse_status(msg.data)  # its own junk too
         if info is not None and self.genuine.check_fields(info, "server", "status") is None:
             self.status = info
+            if isinstance(info.get(WAITING), dict):
+                self.waiting = info
 
     def _heard(self, topic: str, msg: Float64MultiArray) -> None:
         """Keep every genuine message once; an update is replayed at once (a duplicate, or of a
@@ -279,16 +282,18 @@ class Rogue:
             self.fake_status.publish(String(data=json.dumps(info)))
             self.sent["refusal of an agent"] += 1
 
-    def forged_waiting(self) -> None:
+    def forged_waiting(self, insider: Signer) -> None:
         """The server's last waiting status as it is, and with a later clock and a 10^5 s wait:
-        taken, either would keep a robot waiting for a server that is gone. And junk: past the
-        size cap, and nested past the parser's depth."""
-        real = self.status
+        taken, either would keep a robot waiting for a server that is gone. The later one is
+        also signed by ``insider``, a key of the fleet that is not the server's (a robot's). And
+        junk: past the size cap, and nested past the parser's depth."""
+        real = self.waiting
         labels = {**real[WAITING], SENT: str(int(real[WAITING][SENT]) + 10**12), WAIT: "100000"}
         later = {**real, WAITING: labels}
         bare = {k: v for k, v in later.items() if k not in (SIG, RUN)}
         texts = {"replayed verbatim": json.dumps(real), "later, a real signature": json.dumps(later),
                  "later, unsigned": json.dumps(bare), "later, own key": json.dumps(self.key.sign_fields(bare)),
+                 "later, a robot's key": json.dumps(insider.sign_fields(bare)),
                  "past the size cap": json.dumps({**later, "pad": "x" * MAX_STATUS_CHARS}),
                  "nested past the parser's depth": "[" * 100_000 + "]" * 100_000}
         for how, text in texts.items():

@@ -83,3 +83,30 @@ def our_processes(run: Path) -> list[str]:
 
 
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+
+
+def waiting_fleet(out: Path, domain: int, server_timeout_s: float):
+    """A server whose quorum never comes (agent 1 of 2 is never started) and agent 0 with this
+    ``server_timeout_s``, on Swimmer; the Federation, already started."""
+    from fednpg.config import from_dict
+    from fednpg.launch import Federation, LaunchOptions, node_params, prepare, ros_env, write_params
+
+    cfg = from_dict({"env": "Swimmer-v4", "agents": 2, "iterations": 1, "steps": 300})
+    prepare(cfg, out)
+    server_p, (agent_p, _) = node_params(cfg, out, LaunchOptions())
+    (out / "params").mkdir(exist_ok=True)
+    fed = Federation(out, ros_env(domain))
+    fed.start("server", "fednpg_server_node.node", write_params(out / "params" / "server.yaml", server_p))
+    fed.start("agent_0", "fednpg_agent_node.node", write_params(out / "params" / "agent_0.yaml",
+                                                               {**agent_p, "server_timeout_s": server_timeout_s}))
+    return fed
+
+
+def waiting_stamps(info: dict | None, agent: int) -> str | None:
+    """The at= of a (parsed) waiting status naming ``agent``, else None (any signature)."""
+    from msgs_adapter.status import WAITING
+
+    labels = (info or {}).get(WAITING)
+    if isinstance(labels, dict) and any(r.startswith(f"{agent}:") for r in str(labels.get("reg", "")).split(",")):
+        return str(labels.get("at"))
+    return None

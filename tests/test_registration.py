@@ -456,3 +456,16 @@ def test_the_round_loop_says_it_waits_until_its_first_round_opens_and_never_afte
     n.waiting_at -= 100.0
     n._tick()
     assert all("waiting" not in json.loads(m.data) for m in n.status.sent[1:])
+
+
+def test_a_status_is_read_only_within_its_size_cap_and_the_parsers_depth():
+    """An honest waiting status naming an agent, padded past MAX_STATUS_CHARS, is not read
+    (the agent would otherwise parse megabytes per message); a nested one is not either."""
+    from msgs_adapter.status import MAX_STATUS_CHARS, parse_status, status
+
+    text = status(0, [0], {}, None, waiting={"reg": f"0:{NONCES[0]}", "wait": "10", "at": "1700000000000000001"})
+    info = json.loads(text)
+    pad = MAX_STATUS_CHARS - len(json.dumps({**info, "pad": ""}))
+    assert parse_status(json.dumps({**info, "pad": "x" * pad}))["waiting"]["reg"] == f"0:{NONCES[0]}"
+    assert parse_status(json.dumps({**info, "pad": "x" * (pad + 1)})) is None
+    assert parse_status("[" * 100_000 + "]" * 100_000) is None and parse_status("[1]") is None

@@ -20,8 +20,8 @@ from __future__ import annotations
 
 import time
 
-
-from rosutil import Probe, assert_same_run, fresh_domain, metrics_rows, our_processes, wait_for  # noqa: I001
+from rosutil import (Probe, assert_same_run, fresh_domain, metrics_rows, our_processes, wait_for,  # noqa: I001
+                     waiting_fleet, waiting_stamps)
 
 from msgs_adapter.dds_env import apply_large_message_profile
 
@@ -30,12 +30,13 @@ apply_large_message_profile()
 from rogue import Rogue  # noqa: E402
 
 from fednpg.config import from_dict  # noqa: E402
-from fednpg.launch import Federation, LaunchOptions, node_params, prepare, ros_env, write_params  # noqa: E402
+from fednpg.launch import Federation, LaunchOptions, node_keys, node_params, prepare, ros_env  # noqa: E402
+from fednpg.runs import run_id  # noqa: E402
 from fednpg.simulate import simulate  # noqa: E402
 from fednpg_server_node import checkpoint  # noqa: E402
 from fednpg_server_node.node import WAITING_EVERY_S  # noqa: E402
 from msgs_adapter.names import RECORDER  # noqa: E402
-from msgs_adapter.status import WAITING  # noqa: E402
+from msgs_adapter.signing import Signer  # noqa: E402
 
 CFG = {"env": "Swimmer-v4", "agents": 2, "iterations": 4, "steps": 300, "hidden": [16, 16], "seed": 5,
        "keep_checkpoints": 0}
@@ -97,33 +98,27 @@ def test_a_flood_of_attacks_leaves_the_run_bit_identical_to_a_clean_one(tmp_path
 def test_waiting_statuses_replayed_or_forged_keep_no_agent_waiting_for_a_gone_server(tmp_path):
     """Before round 1 an agent lives on the server's signed waiting status. With the server gone,
     the rogue replays its last one, re-dates it under its real signature (and a 10^5 s wait),
-    unsigned and under its own key, and sends junk past the size cap and the parser's depth:
-    the agent still stops as if it heard nothing, within twice the status interval."""
-    cfg = from_dict({**CFG, "iterations": 1})  # agent 1 never comes: the server waits for its quorum
+    unsigned, under its own key and under a robot's, and sends junk past the size cap and the
+    parser's depth: the agent still stops as if it heard nothing, within twice the status
+    interval, and no message reaches a bug."""
     out, domain = tmp_path / "ros", fresh_domain()
-    prepare(cfg, out)
-    server_p, (agent_p, _) = node_params(cfg, out, LaunchOptions())
-    (out / "params").mkdir(exist_ok=True)
-    d = int(checkpoint.load(checkpoint.path_for(out / "checkpoints", 0))[0].theta.size)
-    fed = Federation(out, ros_env(domain))
     probe = Probe(domain, "rogue")
-    rogue = Rogue(probe, out / "keys", d)
     log = lambda: (out / "logs" / "agent_0.log").read_text()  # noqa: E731
+    fed = waiting_fleet(out, domain, WAITING_EVERY_S / 2)  # agent 1 never comes: the server waits
+    d = int(checkpoint.load(checkpoint.path_for(out / "checkpoints", 0))[0].theta.size)
+    rogue = Rogue(probe, out / "keys", d)
+    insider = Signer.load(node_keys(out, "agent_1"), "agent_1", run_id(out))
     try:
-        fed.start("server", "fednpg_server_node.node", write_params(out / "params" / "server.yaml", server_p))
-        fed.start("agent_0", "fednpg_agent_node.node", write_params(out / "params" / "agent_0.yaml",
-                                                                   {**agent_p, "server_timeout_s": WAITING_EVERY_S / 2}))
-
         def names_agent_0() -> bool:
             probe.executor.spin_once(timeout_sec=0.05)
-            return rogue.status is not None and "0:" in str(rogue.status.get(WAITING, {}).get("reg", ""))
+            return rogue.waiting is not None and waiting_stamps(rogue.waiting, 0) is not None
         wait_for(names_agent_0, 60, "the server's waiting status naming agent 0", step=0)
         fed.stop(["server"])
         gone = time.monotonic()
         while fed.alive() and time.monotonic() - gone < 4 * WAITING_EVERY_S:
-            rogue.forged_waiting()
+            rogue.forged_waiting(insider)
             end = time.monotonic() + 2
-            while time.monotonic() < end:
+            while fed.alive() and time.monotonic() < end:
                 probe.executor.spin_once(timeout_sec=0.1)
         stopped_after = time.monotonic() - gone
     finally:
@@ -131,7 +126,7 @@ def test_waiting_statuses_replayed_or_forged_keep_no_agent_waiting_for_a_gone_se
         fed.clean_shm()
         probe.close()
     assert stopped_after < 2 * WAITING_EVERY_S + 5, (stopped_after, log())
-    assert fed.procs["agent_0"].returncode == 2 and "Traceback" not in log(), log()
+    assert fed.procs["agent_0"].returncode == 2 and "Traceback" not in log() and "message dropped" not in log(), log()
     assert "no broadcast or waiting status naming agent 0's registration" in log()
     assert all(f"ignored waiting status: {c}: " in log() for c in ("unsigned", "forged")), log()
-    assert rogue.sent["waiting status: later, a real signature"] >= 5, rogue.sent
+    assert rogue.sent["waiting status: later, a robot's key"] >= 5, rogue.sent

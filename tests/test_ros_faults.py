@@ -8,7 +8,8 @@ import time
 
 import numpy as np
 
-from rosutil import Probe, fresh_domain, metrics_rows, wait_for  # noqa: I001  (skips without rclpy)
+# rosutil first: it skips the module without rclpy
+from rosutil import Probe, fresh_domain, metrics_rows, wait_for, waiting_fleet, waiting_stamps  # noqa: I001
 
 from msgs_adapter.dds_env import apply_large_message_profile
 
@@ -26,6 +27,7 @@ from msgs_adapter.envelope import make  # noqa: E402
 from msgs_adapter.moments import Moments  # noqa: E402
 from msgs_adapter.node_main import subscriber_nodes  # noqa: E402
 from msgs_adapter.signing import Signer  # noqa: E402
+from msgs_adapter.status import parse_status  # noqa: E402
 
 ROGUE_TOPIC = "/rogue/fednpg/agent_1/update"
 NONCE = "0123456789abcdef"  # registrations carry one (16 hex digits), or are malformed
@@ -311,30 +313,28 @@ def test_a_monitor_on_the_topics_is_not_taken_for_the_recorder(tmp_path):
 
 def test_an_early_agent_waits_for_a_server_still_gathering_its_quorum(tmp_path):
     """Before round 1 the server broadcasts nothing while it waits for its agents, for longer
-    than an agent's server_timeout_s may be: its signed waiting status keeps agent 0 (timeout
-    below the status interval) from giving up while agent 1 never comes; with the server gone,
-    the agent stops within twice the status interval, with the reason."""
+    than an agent's server_timeout_s may be: its signed waiting status, repeated, keeps agent 0
+    (timeout below the status interval) from giving up while agent 1 never comes; with the
+    server gone, the agent stops within twice the status interval, with the reason."""
     from fednpg_server_node.node import WAITING_EVERY_S
 
     # the first status must come within the timeout: discovery both ways plus the server's 1 s
     # reaction to a registration took over 2 s on a CI machine, so 2 s made the test flaky
     timeout_s = WAITING_EVERY_S / 2
-    domain = fresh_domain()
-    cfg = from_dict({"env": "Swimmer-v4", "agents": 2, "iterations": 1, "steps": 300})
-    out = tmp_path / "run"
-    prepare(cfg, out)
-    server_p, (agent_p, _) = node_params(cfg, out, LaunchOptions())
-    (out / "params").mkdir(exist_ok=True)
-    fed = Federation(out, ros_env(domain))
+    domain, out = fresh_domain(), tmp_path / "run"
+    probe = Probe(domain)
+    stamps: set[str] = set()  # the at= of each waiting status naming agent 0
+    probe.node.create_subscription(String, qos.STATUS_TOPIC,
+                                   lambda m: stamps.add(waiting_stamps(parse_status(m.data), 0)), qos.registration())
     log = lambda: (out / "logs" / "agent_0.log").read_text()  # noqa: E731
+    fed = waiting_fleet(out, domain, timeout_s)
     try:
-        fed.start("server", "fednpg_server_node.node", write_params(out / "params" / "server.yaml", server_p))
-        fed.start("agent_0", "fednpg_agent_node.node", write_params(out / "params" / "agent_0.yaml",
-                                                                   {**agent_p, "server_timeout_s": timeout_s}))
         wait_for(lambda: "publishing on" in log(), 60, "agent 0 to start")
-        # one status, taken before timeout_s, buys 2 * WAITING_EVERY_S: surviving past both needs a repeat
-        time.sleep(2 * WAITING_EVERY_S + timeout_s + 2)
-        assert fed.alive() == ["server", "agent_0"], log()
+        end = time.monotonic() + 2 * WAITING_EVERY_S + timeout_s + 2  # past what one status buys
+        while time.monotonic() < end:
+            probe.executor.spin_once(timeout_sec=0.1)
+        assert len(stamps - {None}) >= 2, stamps  # the server repeats its status...
+        assert fed.alive() == ["server", "agent_0"], log()  # ...and the agent takes each
         fed.stop(["server"])
         gone = time.monotonic()
         wait_for(lambda: not fed.alive(), 3 * WAITING_EVERY_S + 10, "agent 0 to give up on the stopped server")
@@ -342,6 +342,7 @@ def test_an_early_agent_waits_for_a_server_still_gathering_its_quorum(tmp_path):
     finally:
         fed.stop()
         fed.clean_shm()
+        probe.close()
     assert fed.procs["agent_0"].returncode == 2 and "Traceback" not in log(), log()
     assert "no broadcast or waiting status naming agent 0's registration" in log()
 
