@@ -10,7 +10,8 @@ A run at the paper's horizon (2,000 updates at 8 x 1,024 is 16.4M steps, about 1
 outlives a session, so every ``--checkpoint-every`` updates the model (policy, critic, its
 optimiser, the step count) is saved, and ``--resume`` continues from it. Unlike ``fednpg
 simulate --resume`` this is not bit for bit: SB3 cannot save the envs' MuJoCo state, so they
-start new episodes (reseeded with seed + updates done) and the episodes under way are lost.
+start new episodes (reseeded from the seed and the updates done) and the episodes under way are
+lost.
 """
 from __future__ import annotations
 
@@ -105,8 +106,11 @@ def main() -> None:
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     model, rounds, wall = resume_point(out) if a.resume else (None, 0, 0.0)
+    if model is not None and (model.n_envs, model.n_steps) != (a.envs, a.steps):
+        sys.exit(f"bench_sb3_trpo: error: {out} ran --envs {model.n_envs} --steps {model.n_steps}; resume it with those")
     hidden = [int(h) for h in a.hidden.split(",")]
-    seed = a.seed + rounds  # a resumed run's envs start new episodes, not the first run's again
+    # a resumed run's envs start new episodes, not the first run's again, nor another seed's
+    seed = int(np.random.SeedSequence([a.seed, rounds]).generate_state(1)[0] >> 1) if rounds else a.seed
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         # make_vec_env wraps each copy in SB3's Monitor, whose info["episode"] the callback reads

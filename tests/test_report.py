@@ -136,3 +136,14 @@ def test_a_claim_is_given_only_where_the_budget_runs_both_sides():
                          rp.SELECTION: select})
     assert [ln.split(":")[0] for ln in lines if "Tanh" in ln] == ["- Target, Hopper, Tanh output, N = 8 FedNPG-ADMM >= the paper's"]
     assert sum(ln.startswith("- Hopper, N = ") for ln in lines) == 2  # the linear mean's claims stay
+    head = rp.table2(hopper, "Hopper-v4")[2]
+    assert "FedNPG-ADMM, Tanh output" in head and "FedNPG, Tanh output" not in head  # no column of "-"
+
+
+def test_a_run_of_another_column_never_stands_in_for_the_default():
+    """Only a Tanh run at N = 1: the linear mean's N = 1 is not run, not the Tanh run's number."""
+    exp = rp.Experiment({"configs": [_config({"agents": 1, "algo": "admm", "mean_output": "tanh"}, [900.0]),
+                                     _config({"agents": 1, "algo": "fednpg-cg", "cg_iters": 100}, [1000.0])]})
+    assert exp.config(agents=1, algo="admm") is None and exp.finals(agents=1, algo="admm").values == ()
+    assert exp.config(agents=1, algo="admm", mean_output="tanh")["final_reward_per_seed"] == [900.0]
+    assert exp.finals(agents=1, algo="fednpg-cg").values == (1000.0,)  # a refinement still counts

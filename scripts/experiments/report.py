@@ -139,11 +139,13 @@ class Experiment:
 
     def config(self, **point: Any) -> dict[str, Any] | None:
         """The configuration of exactly these grid values, else the one that refines them (the
-        cpu and paper budgets run FedNPG as ``algo: fednpg-cg, cg_iters: 100``); None if none."""
+        cpu and paper budgets run FedNPG as ``algo: fednpg-cg, cg_iters: 100``); None if none.
+        A run of another column (VARIANT_KEYS) never stands in for one asked without it."""
         exact = [c for c in self.configs if c["settings"] == point]
         if exact:
             return exact[0]
-        wider = [c for c in self.configs if all(k in c["settings"] and c["settings"][k] == v for k, v in point.items())]
+        wider = [c for c in self.configs if all(k in c["settings"] and c["settings"][k] == v for k, v in point.items())
+                 and not any(k in c["settings"] for k in VARIANT_KEYS if k not in point)]
         if len(wider) > 1:
             raise ConfigError(f"{point} matches {len(wider)} configurations: "
                               f"{', '.join(c['config'] for c in wider)}")
@@ -165,6 +167,8 @@ def _bytes(c: dict[str, Any] | None) -> str:
     return f"{x:,.0f}" if x else "-"
 
 
+# Settings that make a run another column of Table 2 (below), not a refinement of the paper's.
+VARIANT_KEYS = ("step", "mean_output")
 # Table 2's columns beyond the paper's two, each shown only where the budget runs it: (header,
 # algorithm, the setting that sets the runs apart).
 VARIANT_COLUMNS = (("ADMM with Algorithm 1's step, ours", "admm", {"step": "paper"}),
@@ -179,7 +183,7 @@ def runs_any(exp: Experiment, **setting: Any) -> bool:
 
 
 def runs_all(exp: Experiment, setting: dict[str, str], *points: dict[str, Any]) -> bool:
-    """The budget runs every one of ``points`` under ``setting``: a claim needs both its sides."""
+    """The budget runs every one of ``points`` under ``setting`` (a claim needs both its sides)."""
     return all(exp.config(**p, **setting) for p in points)
 
 
@@ -190,7 +194,7 @@ def outputs(exp: Experiment) -> list[tuple[dict[str, str], str]]:
 
 def table2(exp: Experiment, env: str) -> list[str]:
     ns = sorted({c["settings"]["agents"] for c in exp.configs})
-    extra = [v for v in VARIANT_COLUMNS if runs_any(exp, **v[2])]
+    extra = [v for v in VARIANT_COLUMNS if runs_any(exp, algo=v[1], **v[2])]
     lines = [f"### Table 2, {env}", "",
              "| N | FedNPG, ours | FedNPG, paper | FedNPG-ADMM, ours | FedNPG-ADMM, paper | "
              + "".join(f"{head} | " for head, _, _ in extra) + "uplink B/agent/round, ADMM | uplink, FedNPG-CG |",

@@ -12,7 +12,7 @@ description: >-
   tolerance; and N = 8 ADMM under the paper's "Output function: Tanh" (mean_output tanh). A
   400-round screen found Tanh ends the linear mean's plateau of falls on seed 0; at the horizon
   seed 1 fell below its linear twin (1,537 against 1,995), so Tanh's N = 1 and FedNPG runs were
-  cut from the plan (about 4.6 core-hours) and its ADMM runs come after the linear set.
+  cut from the plan (about 4.2 core-hours) and its ADMM runs come after the linear set.
 base:
   env: Hopper-v4
   keep_checkpoints: 1
