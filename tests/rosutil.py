@@ -102,11 +102,13 @@ def waiting_fleet(out: Path, domain: int, server_timeout_s: float):
     return fed
 
 
-def waiting_stamps(info: dict | None, agent: int) -> str | None:
-    """The at= of a (parsed) waiting status naming ``agent``, else None (any signature)."""
+def waiting_stamps(info: dict | None, agent: int) -> int | None:
+    """The server clock (at=) of a parsed waiting status naming ``agent``, whichever process of
+    it, else None; any signature."""
+    from msgs_adapter.registration import ACK, stamp
     from msgs_adapter.status import WAITING
 
     labels = (info or {}).get(WAITING)
-    if isinstance(labels, dict) and any(r.startswith(f"{agent}:") for r in str(labels.get("reg", "")).split(",")):
-        return str(labels.get("at"))
+    if isinstance(labels, dict) and any(r.startswith(f"{agent}:") for r in str(labels.get(ACK, "")).split(",")):
+        return stamp(labels)
     return None

@@ -111,7 +111,7 @@ def test_waiting_statuses_replayed_or_forged_keep_no_agent_waiting_for_a_gone_se
     try:
         def names_agent_0() -> bool:
             probe.executor.spin_once(timeout_sec=0.05)
-            return rogue.waiting is not None and waiting_stamps(rogue.waiting, 0) is not None
+            return waiting_stamps(rogue.waiting, 0) is not None
         wait_for(names_agent_0, 60, "the server's waiting status naming agent 0", step=0)
         fed.stop(["server"])
         gone = time.monotonic()

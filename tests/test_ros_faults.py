@@ -323,7 +323,7 @@ def test_an_early_agent_waits_for_a_server_still_gathering_its_quorum(tmp_path):
     timeout_s = WAITING_EVERY_S / 2
     domain, out = fresh_domain(), tmp_path / "run"
     probe = Probe(domain)
-    stamps: set[str] = set()  # the at= of each waiting status naming agent 0
+    stamps: set[int | None] = set()  # the at= of each waiting status naming agent 0
     probe.node.create_subscription(String, qos.STATUS_TOPIC,
                                    lambda m: stamps.add(waiting_stamps(parse_status(m.data), 0)), qos.registration())
     log = lambda: (out / "logs" / "agent_0.log").read_text()  # noqa: E731

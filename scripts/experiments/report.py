@@ -167,13 +167,13 @@ def _bytes(c: dict[str, Any] | None) -> str:
     return f"{x:,.0f}" if x else "-"
 
 
-# Settings that make a run another column of Table 2 (below), not a refinement of the paper's.
-VARIANT_KEYS = ("step", "mean_output")
 # Table 2's columns beyond the paper's two, each shown only where the budget runs it: (header,
 # algorithm, the setting that sets the runs apart).
 VARIANT_COLUMNS = (("ADMM with Algorithm 1's step, ours", "admm", {"step": "paper"}),
                    ("FedNPG, Tanh output, ours", "fednpg-cg", {"mean_output": "tanh"}),
                    ("FedNPG-ADMM, Tanh output, ours", "admm", {"mean_output": "tanh"}))
+# Settings that make a run another column of Table 2, not a refinement of the paper's.
+VARIANT_KEYS = frozenset(k for _, _, setting in VARIANT_COLUMNS for k in setting)
 # The mean's output functions a budget may run side by side: the default, and the paper's table's.
 OUTPUTS = (({}, ""), ({"mean_output": "tanh"}, ", Tanh output"))
 
