@@ -1,6 +1,6 @@
 """The paper's tables beside ours, and a verdict on each of its claims, from one budget's runs.
 
-    python scripts/experiments/report.py [--budget horizon] [--out runs/experiments] [--into docs/RESULTS.md]
+    python scripts/experiments/report.py [--budget horizon] [--out DIR] [--into docs/RESULTS.md]
 
 Reads every complete run of the five experiments (refreshing each one's summary.json and
 plots, as run.py does when a set ends) and writes ``OUT/BUDGET/report.md``: Table 2 for
@@ -353,10 +353,10 @@ def copy_plots(root: Path, doc: Path, budget: str) -> list[str]:
 def main(argv: list[str] | None = None) -> int:
     p = xr.OneLineParser(prog="report.py", description=__doc__.splitlines()[0])
     p.add_argument("--budget", default="horizon", choices=xr.BUDGETS)
-    p.add_argument("--out", default="runs/experiments", help="root of the run directories")
+    p.add_argument("--out", help="root of the run directories (default: the budget's, as run.py's)")
     p.add_argument("--into", type=Path, metavar="DOC", help="also put the report between DOC's report.py markers")
     args = p.parse_args(argv)
-    root = Path(args.out) / args.budget
+    root = Path(args.out or xr.default_out(args.budget)) / args.budget
     try:
         if not root.is_dir():
             raise ConfigError(f"no runs under {root}: run scripts/experiments/run.py all --budget {args.budget} first")

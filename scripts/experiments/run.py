@@ -1,12 +1,13 @@
 """Run the paper's experiments (the YAML files next to this script) on a budget, resumably.
 
-    python scripts/experiments/run.py SET [--budget cpu|horizon|paper] [--jobs 2] [--workers W] [--out runs/experiments]
+    python scripts/experiments/run.py SET [--budget cpu|horizon|paper] [--jobs 2] [--workers W] [--out DIR]
                                           [--only EXPERIMENT] [--seeds 0,1] [--dry-run]
                                           [--iterations-override N] [--set KEY=VALUE]
 
 SET is ``all``, an experiment (``table2_swimmer``) or a group (``table2``: the experiments whose
 name starts with ``table2_``). Each run is one ``fednpg simulate`` subprocess into
-``OUT/BUDGET/EXPERIMENT/RUN``, RUN naming its grid values and seed. Why it works the way it does:
+``OUT/BUDGET/EXPERIMENT/RUN``, RUN naming its grid values and seed; OUT is ``results`` for the
+horizon budget (tracked by git, see stage_results.py), else ``runs/experiments``. Why it works the way it does:
 
 - Resume: a run whose metrics.csv holds the planned number of rounds is skipped; one that
   stopped partway continues from its last resume point (``fednpg simulate --resume``, bit for
@@ -67,6 +68,9 @@ from msgs_adapter.checks import ConfigError
 
 EXPERIMENTS_DIR = Path(__file__).resolve().parent
 BUDGETS = ("paper", "horizon", "cpu")
+# The horizon set takes several sessions, and a session's machine keeps only what is in git:
+# its runs live in the tracked results/ (stage_results.py stages them); the rest in runs/.
+TRACKED_OUT = {"horizon": "results"}
 REQUIRED_BUDGETS = ("paper", "cpu")  # horizon is optional: an experiment without one has no horizon runs
 EXPERIMENT_KEYS = {"name", "description", "base", "grid", "plot_by", "budgets", "paper"}
 PAPER_KEYS = {"source", "claim", "values"}
@@ -210,6 +214,11 @@ def select(experiments: list[Experiment], set_name: str, only: list[str] | None 
 
 
 # ---- planning ---------------------------------------------------------------------------------
+def default_out(budget: str, overrides: dict[str, Any] | None = None) -> str:
+    """Where a budget's runs go unless --out says: a smoke run (overridden settings) is never tracked."""
+    return "runs/experiments" if overrides else TRACKED_OUT.get(budget, "runs/experiments")
+
+
 def budget_dir(budget: str, overrides: dict[str, Any]) -> str:
     """``cpu``, or ``cpu-iterations2-steps64`` when settings are overridden from the command line."""
     return "-".join([budget] + [f"{k}{_slug(v)}" for k, v in sorted(overrides.items())])
@@ -536,7 +545,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("set", metavar="SET", help="all, a group (table2, fig3, selection) or an experiment name")
     p.add_argument("--budget", default="cpu", choices=BUDGETS)
     p.add_argument("--jobs", type=int, default=2, help="runs at a time (one core each)")
-    p.add_argument("--out", default="runs/experiments", help="root of the run directories")
+    p.add_argument("--out", help="root of the run directories (default: results for the horizon budget, which git "
+                   "tracks, else and for runs with overrides runs/experiments)")
     p.add_argument("--only", action="append", metavar="EXPERIMENT", help="only these experiments of SET (repeatable)")
     p.add_argument("--seeds", type=_seed_list, metavar="0,1", help="run only these seeds of each budget (the summary "
                    "covers every complete run)")
@@ -584,8 +594,9 @@ def main(argv: list[str] | None = None) -> int:
         overrides = overrides_of(args)
         experiments = load_experiments(args.experiments)
         chosen = select(experiments, args.set, args.only)
-        runs = plan(experiments, args.budget, overrides, Path(args.out))
-        root = Path(args.out) / budget_dir(args.budget, overrides)
+        out = Path(args.out or default_out(args.budget, overrides))
+        runs = plan(experiments, args.budget, overrides, out)
+        root = out / budget_dir(args.budget, overrides)
         todo = to_run(chosen, runs, args.seeds)
         print_plan(chosen, runs, todo, args.jobs, args.dry_run)
         if args.dry_run:
