@@ -75,7 +75,7 @@ def resolve(args: argparse.Namespace) -> RunConfig:
 
 def resumed(args: argparse.Namespace) -> RunConfig:
     """A stopped run's own settings (its config.yaml); only --iterations may change, to extend it."""
-    from .runs import read_config, rewrite_settings
+    from .runs import read_config, rewrite_settings, version_drift
     given = [k for k in ("config", "env", "agents", "algo", "seed", "fraction", "rho", "delta", "eta", "step",
                          "steps", "hidden") if getattr(args, k) is not None] + (["set"] if args.set else [])
     if given:
@@ -84,6 +84,10 @@ def resumed(args: argparse.Namespace) -> RunConfig:
     if not (Path(args.out) / "config.yaml").is_file():
         raise ConfigError(f"--resume: {args.out} is not a run directory (no config.yaml)")
     cfg = read_config(args.out)
+    drift = version_drift(args.out)
+    if drift:  # a run resumed on another machine: still a valid run, but say it is not the same one
+        print(f"--resume: {args.out} started under other package versions ({', '.join(drift)}): from here on it "
+              f"is not bit-identical to an uninterrupted run", file=sys.stderr, flush=True)
     if args.iterations is not None and args.iterations != cfg.iterations:
         positive("iterations", args.iterations, integer=True)
         cfg.iterations = args.iterations

@@ -6,7 +6,7 @@ cd "$(dirname "$0")/.."
 PY=${PYTHON:-python3.11}
 VENV=${FEDNPG_VENV:-.venv}
 stamp="$VENV/.fednpg-installed"
-want=$(cat pyproject.toml | sha256sum | cut -c1-16)
+want=$(cat pyproject.toml constraints.txt | sha256sum | cut -c1-16)
 if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ]; then
   exit 0
 fi
@@ -17,8 +17,9 @@ fi
 [ -x "$VENV/bin/python" ] || "$PY" -m venv "$VENV"
 "$VENV/bin/python" -m pip install -q --upgrade pip
 # torch first and pinned: anything looser pulls a multi-GB CUDA build from PyPI.
-"$VENV/bin/python" -m pip install -q "torch==2.13.0"
-"$VENV/bin/python" -m pip install -q -e ".[ros,test]"
+"$VENV/bin/python" -m pip install -q -c constraints.txt "torch==2.13.0"
+# constraints.txt: the numeric packages at the versions the committed runs resume under.
+"$VENV/bin/python" -m pip install -q -c constraints.txt -e ".[ros,test]"
 # From the repository root, `import msgs_adapter` would find the ROS package directory
 # msgs_adapter/ as a namespace package before the editable finder runs. Real path entries
 # for the three package directories make the regular packages win wherever you stand.

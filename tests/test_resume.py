@@ -17,9 +17,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from fednpg.cli import main
-from fednpg.config import from_dict
+from fednpg.config import from_dict, versions
+from fednpg.runs import version_drift
 from fednpg.simulate import build, latest_resume_point, run_round, simulate
 from fednpg_agent_node import state_io
 from fednpg_agent_node.state_io import StateError
@@ -199,3 +201,15 @@ def test_an_agent_answers_a_repeated_broadcast_once_and_refuses_an_old_one():
     with pytest.raises(EnvelopeError, match="old or replayed"):
         agent.handle(first)
     assert np.array_equal(agent.strategy.admm.lam, lam) and agent.heard == 2
+
+
+def test_a_resume_under_other_package_versions_says_it_is_no_longer_bit_for_bit(tmp_path, capsys):
+    run = tmp_path / "run"
+    simulate(from_dict({**SMALL, "iterations": 2, "checkpoint_every": 2}), run, progress=False)
+    assert version_drift(run) == []
+    doc = yaml.safe_load((run / "config.yaml").read_text())
+    doc["versions"]["mujoco"] = "0.0.1"
+    (run / "config.yaml").write_text(yaml.safe_dump(doc, sort_keys=False))
+    assert version_drift(run) == [f"mujoco 0.0.1 -> {versions()['mujoco']}"]
+    assert main(["simulate", "--resume", "--out", str(run), "--iterations", "3", "--quiet"]) == 0
+    assert "mujoco 0.0.1 -> " in capsys.readouterr().err
