@@ -86,8 +86,8 @@ def resumed(args: argparse.Namespace) -> RunConfig:
     cfg = read_config(args.out)
     drift = version_drift(args.out)
     if drift:  # a run resumed on another machine: still a valid run, but say it is not the same one
-        print(f"--resume: {args.out} started under other package versions ({', '.join(drift)}): from here on it "
-              f"is not bit-identical to an uninterrupted run", file=sys.stderr, flush=True)
+        print(f"--resume: {args.out} started under other versions ({', '.join(drift)}): from here on it may not "
+              f"be bit-identical to an uninterrupted run", file=sys.stderr, flush=True)
     if args.iterations is not None and args.iterations != cfg.iterations:
         positive("iterations", args.iterations, integer=True)
         cfg.iterations = args.iterations

@@ -103,10 +103,19 @@ def load_yaml(path: str | Path) -> dict[str, Any]:
     return data
 
 
+def cpu_model() -> str:
+    """The CPU's model name: numpy's and torch's kernels are picked by it at run time."""
+    try:
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
+    except OSError:
+        return platform.processor() or platform.machine()
+    return next((x.split(":", 1)[1].strip() for x in lines if x.startswith("model name")), platform.machine())
+
+
 def versions() -> dict[str, str]:
-    """Package versions recorded with every run."""
-    out = {"python": platform.python_version()}
-    for pkg in ("torch", "gymnasium", "mujoco", "numpy", "mcap", "ros-jazzy-rclpy", "fednpg-ros"):
+    """Package versions (and the CPU) recorded with every run."""
+    out = {"python": platform.python_version(), "cpu": cpu_model()}
+    for pkg in ("torch", "gymnasium", "mujoco", "mujoco-core", "numpy", "mcap", "ros-jazzy-rclpy", "fednpg-ros"):
         try:
             out[pkg] = metadata.version(pkg)
         except metadata.PackageNotFoundError:

@@ -25,15 +25,16 @@ def write_config(out: Path, cfg: RunConfig, extra: dict | None = None) -> None:
     (out / "config.yaml").write_text(yaml.safe_dump(doc, sort_keys=False))
 
 
-# What decides a run's numbers: a resume under other versions of these is no longer bit for bit.
-NUMERIC_PACKAGES = ("python", "torch", "gymnasium", "mujoco", "numpy")
+# What decides a run's numbers: a resume under another of these is not known to be bit for bit.
+NUMERIC_DEPENDENCIES = ("cpu", "torch", "gymnasium", "mujoco", "mujoco-core", "numpy")
 
 
 def version_drift(run: str | Path) -> list[str]:
-    """``mujoco 4.0.1 -> 4.1.0`` for each numeric package whose version differs from the run's start."""
+    """``mujoco 4.0.1 -> 4.1.0`` for each numeric dependency that differs from the run's start."""
     then = load_yaml(Path(run) / "config.yaml").get("versions") or {}
     now = versions()
-    return [f"{p} {then[p]} -> {now.get(p, 'missing')}" for p in NUMERIC_PACKAGES if p in then and then[p] != now.get(p)]
+    return [f"{p} {then[p]} -> {now.get(p, 'missing')}" for p in NUMERIC_DEPENDENCIES
+            if p in then and then[p] != now.get(p)]
 
 
 def rewrite_settings(out: Path, cfg: RunConfig) -> None:

@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from fednpg.cli import main
 from fednpg.config import from_dict
 from fednpg.runs import rewrite_settings
@@ -32,39 +34,76 @@ def rows(run: Path) -> list[dict]:
 
 
 def checkpoints_tracked(repo: Path, run: str) -> set[str]:
-    return {Path(f).parent.name for f in git(repo, "ls-files", "--", f"results/horizon/exp/{run}/checkpoints").split()}
+    files = git(repo, "ls-files", "--", f"results/horizon/exp/{run}/checkpoints").split()
+    return {str(Path(f).relative_to(f"results/horizon/exp/{run}/checkpoints/resume")) for f in files}
 
 
-def test_a_fresh_clone_resumes_the_staged_runs_where_they_stood(tmp_path):
+def point(rnd: int) -> set[str]:
+    return {f"round_{rnd:06d}/{f}" for f in ("server.npz", "agent_0.npz", "agent_1.npz")}
+
+
+@pytest.fixture
+def repo(tmp_path: Path, monkeypatch) -> Path:
+    """A repository with the project's results/.gitignore, its runs staged from the repository's root."""
     repo = tmp_path / "repo"
-    runs = repo / "results" / "horizon" / "exp"
     git(tmp_path, "init", "-q", str(repo))
     (repo / "results").mkdir()
     shutil.copy(REPO / "results" / ".gitignore", repo / "results" / ".gitignore")
-    simulate(from_dict({**SMALL, "iterations": 8}), tmp_path / "straight", progress=False)
+    monkeypatch.chdir(repo)  # the documented invocation: relative paths, from the top
+    return repo
+
+
+def test_a_fresh_clone_resumes_the_staged_runs_where_they_stood(tmp_path, repo):
+    runs = repo / "results" / "horizon" / "exp"
+    simulate(from_dict({**SMALL, "iterations": 10}), tmp_path / "straight", progress=False)
     simulate(from_dict({**SMALL, "iterations": 4}), runs / "done", progress=False)
     simulate(from_dict({**SMALL, "iterations": 4}), runs / "going", progress=False)
-    rewrite_settings(runs / "going", from_dict({**SMALL, "iterations": 8}))  # 4 of 8 rounds: still going
+    rewrite_settings(runs / "going", from_dict({**SMALL, "iterations": 10}))  # 4 of 10 rounds: still going
 
-    assert stage_results.main(["--out", str(repo / "results")]) == 0
+    assert stage_results.main([]) == 0
     assert checkpoints_tracked(repo, "done") == set()
-    assert checkpoints_tracked(repo, "going") == {"round_000004"}
-    git(repo, "commit", "-q", "-m", "4 of 8")
+    assert checkpoints_tracked(repo, "going") == point(4)
+    git(repo, "commit", "-q", "-m", "4 of 10")
 
-    # on: two rounds more, then staged again; the older point leaves the index, not the disk
-    assert main(["simulate", "--resume", "--out", str(runs / "going"), "--iterations", "6", "--quiet"]) == 0
-    rewrite_settings(runs / "going", from_dict({**SMALL, "iterations": 8}))
-    assert stage_results.main(["--out", str(repo / "results")]) == 0
-    assert checkpoints_tracked(repo, "going") == {"round_000006"}
-    assert (runs / "going" / "checkpoints" / "resume" / "round_000004").is_dir()
-    git(repo, "commit", "-q", "-m", "6 of 8")
+    # on to round 8; the runner rotates the staged point away, and a plain `git add -A` keeps it
+    assert main(["simulate", "--resume", "--out", str(runs / "going"), "--iterations", "8", "--quiet"]) == 0
+    rewrite_settings(runs / "going", from_dict({**SMALL, "iterations": 10}))
+    assert not (runs / "going" / "checkpoints" / "resume" / "round_000004").exists()
+    git(repo, "add", "-A")
+    assert checkpoints_tracked(repo, "going") == point(4)
+    # a kill before round 8's point: metrics.csv runs two rounds past the newest point
+    shutil.rmtree(runs / "going" / "checkpoints" / "resume" / "round_000008")
+    assert stage_results.main([]) == 0
+    assert checkpoints_tracked(repo, "going") == point(6)
+    git(repo, "commit", "-q", "-m", "8 of 10, resumable from 6")
 
     clone = tmp_path / "clone"
     git(tmp_path, "clone", "-q", str(repo), str(clone))
     going = clone / "results" / "horizon" / "exp" / "going"
-    assert not (going / "checkpoints" / "round_000006.npz").exists()  # server checkpoints stay behind
+    assert len(rows(going)) == 8 and not (going / "checkpoints" / "round_000008.npz").exists()
     assert main(["simulate", "--resume", "--out", str(going), "--quiet"]) == 0
     assert rows(going) == rows(tmp_path / "straight")
+
+
+def test_a_torn_point_leaves_the_last_commit_staged(repo):
+    runs = repo / "results" / "horizon" / "exp"
+    simulate(from_dict({**SMALL, "iterations": 4}), runs / "going", progress=False)
+    rewrite_settings(runs / "going", from_dict({**SMALL, "iterations": 10}))
+    assert stage_results.main([]) == 0
+    git(repo, "commit", "-q", "-m", "4 of 10")
+    assert main(["simulate", "--resume", "--out", str(runs / "going"), "--iterations", "6", "--quiet"]) == 0
+    rewrite_settings(runs / "going", from_dict({**SMALL, "iterations": 10}))
+    (runs / "going" / "checkpoints" / "resume" / "round_000006" / "agent_1.npz").unlink()  # mid-rotation
+    assert stage_results.main([]) == 1
+    assert checkpoints_tracked(repo, "going") == point(4)
+    assert git(repo, "diff", "--cached", "--name-only") == ""  # metrics.csv too: the pair resumes
+
+
+def test_an_untracked_tree_is_refused(repo, capsys):
+    (repo / ".gitignore").write_text("runs/\n")
+    (repo / "runs" / "experiments" / "cpu").mkdir(parents=True)
+    assert stage_results.main(["--budget", "cpu"]) == 2
+    assert "is ignored by git" in capsys.readouterr().err
 
 
 def test_only_the_horizon_budget_unchanged_goes_to_the_tracked_tree():

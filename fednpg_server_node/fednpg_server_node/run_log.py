@@ -29,6 +29,11 @@ def complete_rows(path: str | Path) -> tuple[list[str], list[dict]]:
         text = Path(path).read_text()
     except FileNotFoundError:
         return [], []
+    return parse_rows(text)
+
+
+def parse_rows(text: str) -> tuple[list[str], list[dict]]:
+    """``complete_rows`` of metrics.csv's text (as git holds it, for one)."""
     reader = csv.DictReader(io.StringIO(text[:text.rfind("\n") + 1]))
     rows = [r for r in reader if None not in r.values() and None not in r]
     return list(reader.fieldnames or []), rows

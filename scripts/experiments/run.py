@@ -62,7 +62,7 @@ from fednpg.config import ALL_KEYS, RunConfig, from_dict, load_yaml
 from fednpg.diagnostics import FINAL_SHARE, final, step_diagnostics
 from fednpg.plot import plot_runs, read_metrics
 from fednpg.pool import usable_cpus
-from fednpg.runs import read_config, rounds_done
+from fednpg.runs import read_config, rounds_done, version_drift
 from fednpg.simulate import latest_resume_point
 from msgs_adapter.checks import ConfigError
 
@@ -390,6 +390,10 @@ def execute(todo: list[Run], jobs: int, root: Path, on_finished: Callable[[Run],
                 cfile.parent.mkdir(parents=True, exist_ok=True)
                 log.parent.mkdir(parents=True, exist_ok=True)
                 cfile.write_text(yaml.safe_dump(run.cfg.to_dict(), sort_keys=False))
+                drift = version_drift(run.path) if resumable(run) else []
+                if drift:  # also in the run's log; said here so that whoever runs the set sees it
+                    print(f"{run.path.relative_to(root)}: resumed under other versions ({', '.join(drift)}): it may "
+                          f"not be bit-identical to an uninterrupted run", flush=True)
                 with open(log, "a") as f:
                     proc = subprocess.Popen(command(run, cfile, workers), stdout=f, stderr=subprocess.STDOUT,
                                             stdin=subprocess.DEVNULL, env=env)

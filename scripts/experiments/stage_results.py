@@ -4,15 +4,18 @@
 
 Why: a session's machine keeps only what has landed on main, and the horizon set takes
 several sessions; the runs' directories were once lost with a machine. This stages every
-run's config.yaml and metrics.csv, each experiment's summaries, plots, configs and logs
-(``git add``, under results/.gitignore), and, for a run still going, its newest resume
-point and no other checkpoint: a complete run needs none, and one in progress needs only
-the point it will continue from (about 5 MB in git for eight Swimmer agents). A fresh
-checkout then resumes each run where the commit left it, bit for bit.
+run's config.yaml, metrics.csv and log and each experiment's summaries, plots and configs
+(under results/.gitignore), and, for a run still going, its newest resume point and no other
+checkpoint: one in progress needs only the point it will continue from (about 5 MB in git
+for eight Swimmer agents), and a complete run none. A fresh checkout then resumes each run
+where the commit left it.
 
-It stages; the commit is yours. It may run while run.py works: the point is chosen before
-metrics.csv is added, and metrics.csv only grows, so the staged pair always resumes (the
-rows past the point are run again, as after a kill).
+Commit results through this script only. The runner deletes a point once two newer ones
+exist, so a plain ``git add -A`` would commit a run's metrics without the point it resumes
+from; the points staged here are marked skip-worktree, which keeps such a deletion out of
+the index. The script may run while run.py works: each run's point is chosen and staged
+before its metrics.csv, a resume drops the rows past its point, and the index is checked
+afterwards (the point whole, and not past the staged metrics.csv).
 """
 from __future__ import annotations
 
@@ -25,17 +28,35 @@ import run as xr  # noqa: E402  (the runner next to this script: budgets and def
 
 from fednpg.runs import read_config, rounds_done  # noqa: E402
 from fednpg.simulate import latest_resume_point  # noqa: E402
+from fednpg_server_node.run_log import parse_rows  # noqa: E402
 from msgs_adapter.checks import ConfigError  # noqa: E402
 
-ATTEMPTS = 3  # a point the runner replaces while it is being added is chosen again
+ATTEMPTS = 3  # a point the runner replaces while it is being staged is chosen again
 
 
-def git(*args: str, cwd: Path) -> str:
-    done = subprocess.run(["git", *args], cwd=cwd, capture_output=True, text=True)
-    if done.returncode != 0:
-        last = (done.stderr.strip().splitlines() or ["no message"])[-1]
-        raise ConfigError(f"git {' '.join(args[:2])} failed: {last}")
-    return done.stdout
+class Git:
+    """git in the repository holding ``where``, paths given absolute and taken literally."""
+
+    def __init__(self, where: Path):
+        self.top = Path(self("rev-parse", "--show-toplevel", cwd=where).strip()).resolve()
+
+    def __call__(self, *args: str, cwd: Path | None = None, check: bool = True) -> str:
+        done = subprocess.run(["git", "--literal-pathspecs", *args], cwd=cwd or self.top, capture_output=True,
+                              text=True)
+        if check and done.returncode != 0:
+            lines = done.stderr.strip().splitlines() or ["no message"]
+            why = next((x for x in lines if x.startswith(("fatal:", "error:"))), lines[0])
+            raise ConfigError(f"git {args[0]} failed: {why}")
+        return done.stdout
+
+    def tracked(self, path: Path) -> list[Path]:
+        return [self.top / f for f in self("ls-files", "-z", "--", str(path)).split("\0") if f]
+
+    def ignored(self, path: Path) -> bool:
+        return subprocess.run(["git", "check-ignore", "-q", "--", str(path)], cwd=self.top).returncode == 0
+
+    def staged_text(self, path: Path) -> str:
+        return self("show", f":{path.relative_to(self.top)}", check=False)
 
 
 def run_dirs(root: Path) -> list[Path]:
@@ -43,38 +64,59 @@ def run_dirs(root: Path) -> list[Path]:
     return sorted(p.parent for p in root.glob("*/*/config.yaml") if not p.parent.is_symlink())
 
 
-def point_to_keep(run: Path) -> Path | None:
-    """The resume point a fresh checkout continues from; none for a complete run."""
-    if rounds_done(run) >= read_config(run).iterations:
-        return None
-    return latest_resume_point(run)
+def point_files(point: Path, agents: int) -> set[Path]:
+    return {point / "server.npz", *(point / f"agent_{i}.npz" for i in range(agents))}
 
 
-def stage_run(run: Path, top: Path) -> Path | None:
-    """Track ``run``'s point to keep and untrack its other checkpoints; the point kept."""
+def index_problem(git: Git, run: Path, point: Path | None, agents: int) -> str | None:
+    """Why the index would not resume ``run`` from ``point`` (None: it would)."""
+    tracked = set(git.tracked(run / "checkpoints"))
+    if point is None:
+        return f"checkpoints still tracked: {sorted(tracked)[0]}" if tracked else None
+    if tracked != point_files(point, agents):
+        return f"the index holds {len(tracked)} checkpoint file(s), not the {agents + 1} of {point.name}"
+    rows = parse_rows(git.staged_text(run / "metrics.csv"))[1]
+    staged = int(rows[-1]["round"]) if rows else 0
+    if int(point.name.split("_")[1]) > staged:
+        return f"{point.name} is past the staged metrics.csv (round {staged})"
+    return None
+
+
+def stage_run(git: Git, run: Path) -> Path | None:
+    """Track ``run``'s files and the one point it resumes from; the point (None: complete or none yet)."""
+    cfg = read_config(run)
     for _ in range(ATTEMPTS):
-        point = point_to_keep(run)
-        tracked = git("ls-files", "-z", "--", str(run / "checkpoints"), cwd=top).split("\0")
-        stale = [f for f in tracked if f and (point is None or Path(top, f).parent != point)]
+        point = None if rounds_done(run) >= cfg.iterations else latest_resume_point(run)
+        keep = point_files(point, cfg.agents) if point else set()
+        stale = [f for f in git.tracked(run / "checkpoints") if f not in keep]
         if stale:
-            git("rm", "-q", "--cached", "--", *stale, cwd=top)
-        if point is None:
-            return None
-        try:
-            git("add", "-f", "--", str(point), cwd=top)
+            git("rm", "-q", "--cached", "--sparse", "--", *map(str, stale))
+        new = sorted(str(f) for f in keep - set(git.tracked(run / "checkpoints")) if f.is_file())
+        if new:
+            git("add", "-f", "--", *new)
+            git("update-index", "--skip-worktree", "--", *new)  # the runner's deletion stays out of the index
+        git("add", "-A", "--", str(run))  # metrics.csv after the point: the pair resumes
+        problem = index_problem(git, run, point, cfg.agents)
+        if problem is None:
             return point
-        except ConfigError:
-            if point.is_dir():
-                raise
-    raise ConfigError(f"{run}: its resume point kept changing while it was staged; run again")
+    raise ConfigError(f"{problem}, {ATTEMPTS} times; its last commit's state is kept in the index")
 
 
-def stage(root: Path) -> list[tuple[Path, Path | None]]:
-    """Stage every run under ``root`` (its points first, then everything .gitignore admits)."""
-    top = Path(git("rev-parse", "--show-toplevel", cwd=root).strip())
-    kept = [(run, stage_run(run, top)) for run in run_dirs(root)]
-    git("add", "-A", "--", str(root), cwd=top)
-    return kept
+def stage(root: Path) -> tuple[list[tuple[Path, Path | None]], list[str]]:
+    """Stage every run under ``root``, then the experiments' own files; (run, point) staged, and the runs skipped."""
+    git = Git(root)
+    if git.ignored(root):
+        raise ConfigError(f"{root} is ignored by git: only a tracked tree (results/) is staged")
+    kept, skipped = [], {}
+    for run in run_dirs(root):
+        try:
+            kept.append((run, stage_run(git, run)))
+        except ConfigError as err:  # e.g. a config.yaml half-written by a run starting now
+            skipped[run] = f"{run.relative_to(root)}: {err}"
+    git("add", "-A", "--", str(root))  # the points are skip-worktree: a rotated one stays staged
+    for run in skipped:
+        git("reset", "-q", "--", str(run), check=False)  # back to its last commit's state, which resumes
+    return kept, list(skipped.values())
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -82,20 +124,22 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--budget", default="horizon", choices=xr.BUDGETS)
     p.add_argument("--out", help="root of the run directories (default: the budget's, as run.py's)")
     args = p.parse_args(argv)
-    root = Path(args.out or xr.default_out(args.budget)) / args.budget
+    root = (Path(args.out or xr.default_out(args.budget)) / args.budget).resolve()
     try:
         if not root.is_dir():
             raise ConfigError(f"no runs under {root}")
-        kept = stage(root)
+        kept, skipped = stage(root)
+        going = [(r, pt) for r, pt in kept if rounds_done(r) < read_config(r).iterations]
     except ConfigError as err:
         print(f"stage_results.py: error: {err}", file=sys.stderr)
         return 2
-    going = [(r, p) for r, p in kept if rounds_done(r) < read_config(r).iterations]
     print(f"staged {len(kept)} run(s) under {root}: {len(kept) - len(going)} complete, {len(going)} still going")
     for run, point in going:
         where = f"resumes from {point.name}" if point else "has no resume point yet: starts again from round 0"
         print(f"    {run.relative_to(root)} {where}")
-    return 0
+    for line in skipped:
+        print(f"stage_results.py: not staged: {line}", file=sys.stderr)
+    return 1 if skipped else 0
 
 
 if __name__ == "__main__":
