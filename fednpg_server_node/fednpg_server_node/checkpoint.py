@@ -20,12 +20,14 @@ class CheckpointError(ValueError):
 
 def atomic_savez(path: str | Path, arrays: dict[str, np.ndarray], info: dict) -> Path:
     """``arrays`` and ``info`` (as JSON, member ``info``) in one .npz, written to a temp file,
-    synced and renamed: a crash leaves the old file or the new one, never half of one."""
+    synced and renamed: a crash leaves the old file or the new one, never half of one.
+    Compressed (lossless; np.load reads both kinds): an agent's state, most of it the MuJoCo
+    data, shrinks 2.4x, and the horizon runs' resume points are committed to git."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
     with open(tmp, "wb") as f:
-        np.savez(f, **arrays, info=np.frombuffer(json.dumps(info).encode(), dtype=np.uint8))
+        np.savez_compressed(f, **arrays, info=np.frombuffer(json.dumps(info).encode(), dtype=np.uint8))
         f.flush()
         os.fsync(f.fileno())
     os.replace(tmp, path)

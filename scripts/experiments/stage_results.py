@@ -6,8 +6,9 @@ Why: a session's machine keeps only what has landed on main, and the horizon set
 several sessions; the runs' directories were once lost with a machine. This stages every
 run's config.yaml, metrics.csv and log and each experiment's summaries, plots and configs
 (under results/.gitignore), and, for a run still going, its newest resume point and no other
-checkpoint: one in progress needs only the point it will continue from (about 5 MB in git
-for eight Swimmer agents), and a complete run none. A fresh checkout then resumes each run
+checkpoint: one in progress needs only the point it will continue from (about 4.5 MB for
+eight Swimmer agents, and each commit of a new one stays in the history: stage running runs
+at a session's end), and a complete run none. A fresh checkout then resumes each run
 where the commit left it.
 
 Commit results through this script only. The runner deletes a point once two newer ones
