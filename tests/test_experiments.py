@@ -120,6 +120,8 @@ def test_smallest_experiment_runs_resumes_and_restarts_a_broken_run(tmp_path, ca
     assert (root / name / "plots" / "rewards.png").stat().st_size > 1000
     metrics = sorted(root.glob(f"{name}/*/metrics.csv"))
     assert len(metrics) == len(summary["configs"])
+    for m in metrics:  # each complete run's final policy, as plain torch: what a clone of results/ can run
+        assert (m.parent / "export" / "round_000002" / "policy.ts").is_file()
     stamps = [m.stat().st_mtime_ns for m in metrics]
     capsys.readouterr()
 

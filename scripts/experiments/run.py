@@ -60,10 +60,13 @@ import yaml
 from fednpg.cli import _key_value
 from fednpg.config import ALL_KEYS, RunConfig, from_dict, load_yaml
 from fednpg.diagnostics import FINAL_SHARE, final, step_diagnostics
+from fednpg.evaluate import load_policy
+from fednpg.export import export
 from fednpg.plot import plot_runs, read_metrics
 from fednpg.pool import usable_cpus
 from fednpg.runs import read_config, rounds_done, version_drift
 from fednpg.simulate import latest_resume_point
+from fednpg_server_node.checkpoint import CheckpointError
 from msgs_adapter.checks import ConfigError
 
 EXPERIMENTS_DIR = Path(__file__).resolve().parent
@@ -333,6 +336,23 @@ def config_file(run: Run) -> Path:
 
 def log_file(run: Run) -> Path:
     return run.path.parent / "logs" / f"{run.path.name}.log"
+
+
+def export_final(run: Run) -> Path | None:
+    """A complete run's final policy as plain torch (``fednpg export``) in ``RUN/export/round_N``:
+    its checkpoints are not committed (stage_results.py), so this is the policy a clone can run."""
+    out = run.path / "export" / f"round_{run.cfg.iterations:06d}"
+    if out.is_dir() or not is_complete(run):
+        return None
+    tmp = out.with_name(f".{out.name}.tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    try:
+        export(load_policy(run.path, run.cfg.iterations), tmp)
+    except (ConfigError, CheckpointError) as err:
+        print(f"{run.path}: no policy exported: {err}", flush=True)
+        return None
+    os.replace(tmp, out)  # whole or absent
+    return out
 
 
 def link_entries(runs: list[Run]) -> None:
@@ -632,12 +652,15 @@ def _run(chosen: list[Experiment], runs: dict[str, list[Run]], todo: list[Run], 
               f"wrote {root / exp.name / 'summary.md'}", flush=True)
 
     def finished(run: Run) -> None:
+        export_final(run)
         for exp in chosen:
             if run.path in pending[exp.name]:
                 pending[exp.name].discard(run.path)
                 if not pending[exp.name]:
                     report(exp)
 
+    for run in unique_runs(runs, [e.name for e in chosen]):
+        export_final(run)  # a run that ended under an older run.py, or before its export
     for exp in chosen:
         if not pending[exp.name]:
             report(exp)  # nothing left to run: the summary is refreshed
