@@ -348,7 +348,7 @@ def export_final(run: Run) -> Path | None:
     shutil.rmtree(tmp, ignore_errors=True)
     try:
         export(load_policy(run.path, run.cfg.iterations), tmp)
-    except (ConfigError, CheckpointError) as err:
+    except (ConfigError, CheckpointError, OSError) as err:
         print(f"{run.path}: no policy exported: {err}", flush=True)
         return None
     os.replace(tmp, out)  # whole or absent
@@ -570,7 +570,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--budget", default="cpu", choices=BUDGETS)
     p.add_argument("--jobs", type=int, default=2, help="runs at a time (one core each)")
     p.add_argument("--out", help="root of the run directories (default: results for the horizon budget, which git "
-                   "tracks, else and for runs with overrides runs/experiments)")
+                   "tracks; runs/experiments for the others and for any run with overrides)")
     p.add_argument("--only", action="append", metavar="EXPERIMENT", help="only these experiments of SET (repeatable)")
     p.add_argument("--seeds", type=_seed_list, metavar="0,1", help="run only these seeds of each budget (the summary "
                    "covers every complete run)")
