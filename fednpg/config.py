@@ -103,18 +103,23 @@ def load_yaml(path: str | Path) -> dict[str, Any]:
     return data
 
 
-def cpu_model() -> str:
-    """The CPU's model name: numpy's and torch's kernels are picked by it at run time."""
+def cpu() -> dict[str, str]:
+    """The CPU's model name and, as a VM's name can be generic, its family and model numbers:
+    numpy's and torch's kernels are picked by the CPU at run time."""
     try:
-        lines = Path("/proc/cpuinfo").read_text().splitlines()
+        first = Path("/proc/cpuinfo").read_text().split("\n\n")[0].splitlines()
     except OSError:
-        return platform.processor() or platform.machine()
-    return next((x.split(":", 1)[1].strip() for x in lines if x.startswith("model name")), platform.machine())
+        return {"cpu": platform.processor() or platform.machine()}
+    field = {k.strip(): v.strip() for k, _, v in (x.partition(":") for x in first)}
+    out = {"cpu": field.get("model name", platform.machine())}
+    if "cpu family" in field and "model" in field:
+        out["cpu_id"] = f"family {field['cpu family']} model {field['model']}"
+    return out
 
 
 def versions() -> dict[str, str]:
     """Package versions (and the CPU) recorded with every run."""
-    out = {"python": platform.python_version(), "cpu": cpu_model()}
+    out = {"python": platform.python_version(), **cpu()}
     for pkg in ("torch", "gymnasium", "mujoco", "mujoco-core", "numpy", "mcap", "ros-jazzy-rclpy", "fednpg-ros"):
         try:
             out[pkg] = metadata.version(pkg)
