@@ -104,16 +104,23 @@ def load_yaml(path: str | Path) -> dict[str, Any]:
 
 
 def cpu() -> dict[str, str]:
-    """The CPU's model name and, as a VM's name can be generic, its family and model numbers:
-    numpy's and torch's kernels are picked by the CPU at run time."""
+    """The CPU: its name; its family and model (x86) or implementer and part (ARM), as a VM's
+    name can be generic; and the kernels numpy's OpenBLAS and torch chose by its features,
+    which a hypervisor can hide. Each can change a run's bits."""
+    out: dict[str, str] = {}
     try:
         first = Path("/proc/cpuinfo").read_text().split("\n\n")[0].splitlines()
     except OSError:
-        return {"cpu": platform.processor() or platform.machine()}
+        first = []
     field = {k.strip(): v.strip() for k, _, v in (x.partition(":") for x in first)}
-    out = {"cpu": field.get("model name", platform.machine())}
-    if "cpu family" in field and "model" in field:
-        out["cpu_id"] = f"family {field['cpu family']} model {field['model']}"
+    out["cpu"] = field.get("model name") or platform.processor() or platform.machine()
+    ids = [f"{k} {field[k]}" for k in ("cpu family", "model", "CPU implementer", "CPU part") if k in field]
+    if ids:
+        out["cpu_id"] = ", ".join(ids)
+    import torch  # here: the config module is read by tools that never load torch otherwise
+    from threadpoolctl import threadpool_info
+    blas = sorted(f"{i['internal_api']} {i['architecture']}" for i in threadpool_info() if i.get("architecture"))
+    out["cpu_kernels"] = ", ".join([f"torch {torch.backends.cpu.get_cpu_capability()}", *blas])
     return out
 
 

@@ -26,7 +26,7 @@ def write_config(out: Path, cfg: RunConfig, extra: dict | None = None) -> None:
 
 
 # What decides a run's numbers: a resume under another of these is not known to be bit for bit.
-NUMERIC_DEPENDENCIES = ("cpu", "cpu_id", "torch", "gymnasium", "mujoco", "mujoco-core", "numpy")
+NUMERIC_DEPENDENCIES = ("cpu", "cpu_id", "cpu_kernels", "torch", "gymnasium", "mujoco", "mujoco-core", "numpy")
 
 
 def version_drift(run: str | Path) -> list[str]:

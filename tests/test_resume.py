@@ -123,7 +123,10 @@ def test_a_state_file_of_another_agent_is_refused(tmp_path):
     (tmp_path / "bad.npz").write_bytes(b"not a state")
     (tmp_path / "cut.npz").write_bytes(path.read_bytes()[:len(path.read_bytes()) // 2])  # a torn copy
     (tmp_path / "empty.npz").write_bytes(b"")
-    for name in ("bad.npz", "cut.npz", "empty.npz"):
+    flipped = bytearray(path.read_bytes())
+    flipped[100:116] = bytes(b ^ 0xFF for b in flipped[100:116])  # in the first member's deflate stream: zlib's error
+    (tmp_path / "flipped.npz").write_bytes(bytes(flipped))
+    for name in ("bad.npz", "cut.npz", "empty.npz", "flipped.npz"):
         with pytest.raises(StateError, match="cannot read agent state"):
             state_io.load(tmp_path / name)
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import zipfile
+import zlib
 from pathlib import Path
 from typing import Any
 
@@ -46,7 +47,7 @@ def save(path: str | Path, state: dict[str, Any]) -> Path:
     arrays: dict[str, np.ndarray] = {}
     meta: dict[str, Any] = {}
     _flatten(state, "", arrays, meta)
-    return atomic_savez(path, arrays, meta)
+    return atomic_savez(path, arrays, meta, compress=True)  # 2.4x: the resume points go to git
 
 
 def load(path: str | Path) -> dict[str, Any]:
@@ -59,7 +60,8 @@ def load(path: str | Path) -> dict[str, Any]:
             for key in z.files:
                 if key != meta:
                     _set(tree, key, z[key])
-    except (OSError, EOFError, zipfile.BadZipFile, KeyError, ValueError, TypeError) as err:
+    except (OSError, EOFError, zipfile.BadZipFile, zlib.error, NotImplementedError, KeyError, ValueError,
+            TypeError) as err:
         raise StateError(f"cannot read agent state {path}: {err!r}") from None
     return tree
 

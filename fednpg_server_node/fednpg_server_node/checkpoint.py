@@ -4,6 +4,7 @@ from __future__ import annotations
 import json
 import os
 import zipfile
+import zlib
 from collections import Counter
 from pathlib import Path
 
@@ -18,16 +19,16 @@ class CheckpointError(ValueError):
     """A checkpoint that cannot be used; the message is one line."""
 
 
-def atomic_savez(path: str | Path, arrays: dict[str, np.ndarray], info: dict) -> Path:
+def atomic_savez(path: str | Path, arrays: dict[str, np.ndarray], info: dict, compress: bool = False) -> Path:
     """``arrays`` and ``info`` (as JSON, member ``info``) in one .npz, written to a temp file,
     synced and renamed: a crash leaves the old file or the new one, never half of one.
-    Compressed (lossless; np.load reads both kinds): an agent's state, most of it the MuJoCo
-    data, shrinks 2.4x, and the horizon runs' resume points are committed to git."""
+    ``compress`` only where it pays: float64 vectors barely shrink (a server checkpoint, every
+    round, 4%), an agent's state, mostly MuJoCo data, 2.4x; np.load reads both kinds."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
     with open(tmp, "wb") as f:
-        np.savez_compressed(f, **arrays, info=np.frombuffer(json.dumps(info).encode(), dtype=np.uint8))
+        (np.savez_compressed if compress else np.savez)(f, **arrays, info=np.frombuffer(json.dumps(info).encode(), dtype=np.uint8))
         f.flush()
         os.fsync(f.fileno())
     os.replace(tmp, path)
@@ -63,7 +64,8 @@ def load(path: str | Path) -> tuple[ServerState, dict]:
             # checkpoints from before the server mirrored lambda_i have none
             lam_ids = [int(a) for a in info.get("lam_agent_ids", [])]
             lam_agents = z["lam_agents"].astype(np.float64) if lam_ids else np.zeros((0, theta.size))
-    except (OSError, EOFError, zipfile.BadZipFile, KeyError, ValueError, TypeError) as err:
+    except (OSError, EOFError, zipfile.BadZipFile, zlib.error, NotImplementedError, KeyError, ValueError,
+            TypeError) as err:
         raise CheckpointError(f"cannot read checkpoint {path}: {err!r}") from None
     if (theta.shape != y.shape or theta.ndim != 1 or not np.isfinite(theta).all()
             or y_agents.shape != (len(ids), theta.size) or lam_agents.shape != (len(lam_ids), theta.size)):

@@ -60,13 +60,10 @@ import yaml
 from fednpg.cli import _key_value
 from fednpg.config import ALL_KEYS, RunConfig, from_dict, load_yaml
 from fednpg.diagnostics import FINAL_SHARE, final, step_diagnostics
-from fednpg.evaluate import load_policy
-from fednpg.export import export
 from fednpg.plot import plot_runs, read_metrics
 from fednpg.pool import usable_cpus
 from fednpg.runs import read_config, rounds_done, version_drift
 from fednpg.simulate import latest_resume_point
-from fednpg_server_node.checkpoint import CheckpointError
 from msgs_adapter.checks import ConfigError
 
 EXPERIMENTS_DIR = Path(__file__).resolve().parent
@@ -340,16 +337,21 @@ def log_file(run: Run) -> Path:
 
 def export_final(run: Run) -> Path | None:
     """A complete run's final policy as plain torch (``fednpg export``) in ``RUN/export/round_N``:
-    its checkpoints are not committed (stage_results.py), so this is the policy a clone can run."""
+    its checkpoints are not committed (stage_results.py), so this is the policy a clone can run.
+    In a process of its own: a failed export (a full disk can abort TorchScript's writer) is
+    reported, and the runs under way go on."""
     out = run.path / "export" / f"round_{run.cfg.iterations:06d}"
     if out.is_dir() or not is_complete(run):
         return None
     tmp = out.with_name(f".{out.name}.tmp")
     shutil.rmtree(tmp, ignore_errors=True)
-    try:
-        export(load_policy(run.path, run.cfg.iterations), tmp)
-    except (ConfigError, CheckpointError, OSError) as err:
-        print(f"{run.path}: no policy exported: {err}", flush=True)
+    done = subprocess.run([sys.executable, "-m", "fednpg.cli", "export", str(run.path), "--round",
+                           str(run.cfg.iterations), "--out", str(tmp)], capture_output=True, text=True,
+                          stdin=subprocess.DEVNULL)
+    if done.returncode != 0:
+        why = (done.stderr.strip().splitlines() or [f"exit {done.returncode}"])[-1]
+        print(f"{run.path}: no policy exported: {why}", flush=True)
+        shutil.rmtree(tmp, ignore_errors=True)
         return None
     os.replace(tmp, out)  # whole or absent
     return out
@@ -434,7 +436,7 @@ def execute(todo: list[Run], jobs: int, root: Path, on_finished: Callable[[Run],
                     f"FAILED (exit {proc.returncode}), see {log_file(run)}"
                 print(progress.finished(f"{run.path.relative_to(root)} {status}", remaining), flush=True)
                 on_finished(run)
-    except KeyboardInterrupt:
+    except BaseException:  # Ctrl-C, or a fault of run.py itself: no run goes on without its runner
         for proc in running:
             proc.terminate()
         for proc in running:
