@@ -89,10 +89,11 @@ def stage_run(git: Git, run: Path) -> Path | None:
     for _ in range(ATTEMPTS):
         point = None if rounds_done(run) >= cfg.iterations else latest_resume_point(run)
         keep = point_files(point, cfg.agents) if point else set()
-        stale = [f for f in git.tracked(run / "checkpoints") if f not in keep]
+        tracked = set(git.tracked(run / "checkpoints"))
+        stale = sorted(tracked - keep)
         if stale:
             git("rm", "-q", "--cached", "--sparse", "--", *map(str, stale))
-        new = sorted(str(f) for f in keep - set(git.tracked(run / "checkpoints")) if f.is_file())
+        new = sorted(str(f) for f in keep - tracked if f.is_file())  # what stays tracked is all in keep
         if new:
             git("add", "-f", "--", *new)
             git("update-index", "--skip-worktree", "--", *new)  # the runner's deletion stays out of the index
