@@ -139,8 +139,9 @@ def cmd_eval(args: argparse.Namespace) -> int:
 def cmd_export(args: argparse.Namespace) -> int:
     from .evaluate import load_policy
     from .export import export
+    from .runs import export_dir
     pol = load_policy(args.run, args.round)
-    out = Path(args.out) if args.out else pol.run / "export" / f"round_{pol.round:06d}"
+    out = Path(args.out) if args.out else export_dir(pol.run, pol.round)
     for path in export(pol, out):
         print(f"wrote {path}")
     return 0

@@ -1,12 +1,15 @@
 """``fednpg eval``: a run's trained policy in its env, as the agents ran it.
 
-The policy is rebuilt from the run's config.yaml and a server checkpoint, and its input
+The policy is rebuilt from the run's config.yaml and a server checkpoint (or, for a run whose
+checkpoints are gone, as in a clone of results/, its ``fednpg export``), and its input
 goes through the agents' own ObsNormalizer with the checkpoint's merged moments (what the
 next broadcast carries with that theta): the returns are those of the policy the federation
 trained. The env, its time limit and the action clipping are the rollout's too.
 """
 from __future__ import annotations
 
+import json
+import pickle
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,8 +25,9 @@ from fednpg_server_node.checkpoint import CheckpointError
 from msgs_adapter.checks import ConfigError
 
 from .config import RunConfig
+from .export import load_exported, theta_of
 from .render import video_writer
-from .runs import read_config, server_checkpoint
+from .runs import export_dir, exported_rounds, read_config, server_checkpoint
 
 
 @dataclass(frozen=True)
@@ -52,13 +56,21 @@ class TrainedPolicy:
 
 
 def load_policy(run: str | Path, rnd: int | None = None) -> TrainedPolicy:
-    """The policy of ``run``'s checkpoint of round ``rnd`` (default: the newest); a one-line
-    ConfigError or CheckpointError when the run, the checkpoint or the two together do not fit."""
+    """The policy of ``run``'s checkpoint of round ``rnd`` (default: the newest), else of its export
+    of that round; a one-line ConfigError or CheckpointError when the run, the checkpoint or the
+    two together do not fit."""
     run = Path(run)
     if not run.is_dir():
         raise ConfigError(f"{run}: no such run directory")
     cfg = read_config(run)
-    path = server_checkpoint(run, rnd)
+    try:
+        path = server_checkpoint(run, rnd)
+    except CheckpointError:
+        exported = exported_rounds(run)
+        want = exported[-1] if rnd is None and exported else rnd
+        if want not in exported:
+            raise
+        return _exported_policy(run, cfg, want)
     state, _ = checkpoint.load(path)
     spec = policy_spec(cfg.env, cfg.agent.hidden, cfg.agent.mean_output)
     if state.theta.size != spec.d:
@@ -72,6 +84,26 @@ def load_policy(run: str | Path, rnd: int | None = None) -> TrainedPolicy:
                               f"{spec.obs_dim}")
     return TrainedPolicy(run, path, state.round, cfg, GaussianPolicy(spec), state.theta,
                          ObsNormalizer.of(state.obs, cfg.agent.obs_clip))
+
+
+def _exported_policy(run: Path, cfg: RunConfig, rnd: int) -> TrainedPolicy:
+    """The policy of ``run``'s export of round ``rnd``, for a run without its checkpoints (a clone
+    of results/, which commits a complete run's final export and not its checkpoints): theta and
+    the normaliser are the exported float64 copies, so it acts as the checkpoint did, bit for bit."""
+    out = export_dir(run, rnd)
+    try:
+        doc = json.loads((out / "policy.json").read_text())
+        module = load_exported(out)
+        made = (doc["env"], doc["obs_dim"], doc["act_dim"], tuple(doc["hidden"]), doc["activation"], doc["output"])
+    except (OSError, ValueError, KeyError, TypeError, RuntimeError, EOFError, pickle.UnpicklingError) as err:
+        raise CheckpointError(f"{out} is not a readable export ({type(err).__name__}: {err})") from None
+    spec = policy_spec(cfg.env, cfg.agent.hidden, cfg.agent.mean_output)
+    if made != (cfg.env, spec.obs_dim, spec.act_dim, tuple(spec.hidden), spec.activation, spec.output):
+        raise CheckpointError(f"{out} holds a {doc.get('env')} policy that does not fit the run's config.yaml "
+                              f"({cfg.env}, hidden {list(cfg.agent.hidden)})")
+    norm = None if doc.get("obs_norm") is None else ObsNormalizer(
+        module.obs_mean.numpy(), module.obs_std.numpy(), float(module.obs_clip))
+    return TrainedPolicy(run, out, rnd, cfg, GaussianPolicy(spec), theta_of(module, spec), norm)
 
 
 Episodes = tuple[list[float], list[int], list[bool]]  # returns, lengths, and which ended by termination

@@ -12,7 +12,7 @@ import json
 import math
 import warnings
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -22,7 +22,9 @@ from fednpg_agent_node.policy import PolicySpec
 from fednpg_agent_node.rollout import make_env
 
 from .config import versions
-from .evaluate import TrainedPolicy
+
+if TYPE_CHECKING:  # evaluate.load_policy reads exports back with this module's functions
+    from .evaluate import TrainedPolicy
 
 FORMAT = "fednpg-policy/1"
 
@@ -63,6 +65,17 @@ def to_module(pol: TrainedPolicy) -> ExportedPolicy:
         for name, value in state.items():
             getattr(module, name).copy_(torch.as_tensor(value))
     return module.eval()
+
+
+def theta_of(module: ExportedPolicy, spec: PolicySpec) -> np.ndarray:
+    """The flat theta ``to_module`` built ``module`` from, bit for bit (the copies are float64 both ways)."""
+    theta = np.empty(spec.d)
+    linears = [m for m in module.net if isinstance(m, nn.Linear)]
+    for lin, (ws, bs) in zip(linears, spec.slices(), strict=True):
+        theta[ws] = lin.weight.detach().numpy().ravel()
+        theta[bs] = lin.bias.detach().numpy()
+    theta[-spec.act_dim:] = module.log_std.numpy()
+    return theta
 
 
 def describe(pol: TrainedPolicy) -> dict[str, Any]:

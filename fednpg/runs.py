@@ -77,6 +77,18 @@ def server_checkpoint(run: str | Path, rnd: int | None = None) -> Path:
     return found[rnd]
 
 
+def export_dir(run: str | Path, rnd: int) -> Path:
+    """Where ``fednpg export`` puts round ``rnd``'s policy by default (run.py: each complete run's last)."""
+    return Path(run) / "export" / f"round_{rnd:06d}"
+
+
+def exported_rounds(run: str | Path) -> list[int]:
+    """The rounds with a whole export (policy.json and policy.pt) under ``RUN/export``, ascending."""
+    return sorted(int(m[1]) for p in (Path(run) / "export").glob("round_*")
+                  if (m := re.fullmatch(r"round_(\d+)", p.name)) and (p / "policy.json").is_file()
+                  and (p / "policy.pt").is_file())
+
+
 def _spans(nums: list[int]) -> str:
     """``1-3, 5``: every round of a run that kept all its checkpoints fits one line."""
     spans: list[list[int]] = []

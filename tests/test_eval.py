@@ -130,6 +130,45 @@ def _drop_checkpoints(run):
         p.unlink()
 
 
+def _clone_of_results(run):
+    """What a clone of results/ holds of a complete run: its final export, no checkpoints."""
+    assert main(["export", str(run)]) == 0
+    _drop_checkpoints(run)
+
+
+def test_a_run_without_checkpoints_is_evaluated_from_its_export_bit_for_bit(run, tmp_path, capsys):
+    mine = shutil.copytree(run, tmp_path / "run")
+    _clone_of_results(mine)
+    pol, theirs = load_policy(mine), load_policy(run)
+    assert pol.round == 2 and pol.checkpoint == mine / "export" / "round_000002"
+    assert np.array_equal(pol.theta, theirs.theta) and pol.norm.clip == theirs.norm.clip
+    assert np.array_equal(pol.norm.mean, theirs.norm.mean) and np.array_equal(pol.norm.std, theirs.norm.std)
+    capsys.readouterr()
+    got, want = (_eval_json(capsys, str(r), "--episodes", "1", "--seed", "5") for r in (mine, run))
+    assert got["deterministic"] == want["deterministic"] and got["stochastic"] == want["stochastic"]
+    assert main(["eval", str(mine), "--round", "1", "--episodes", "1"]) == 2  # only the final round is exported
+    assert "has no checkpoints" in capsys.readouterr().err
+
+
+def test_an_export_without_obs_norm_loads_without_a_normaliser(tmp_path, capsys):
+    run = _simulate(tmp_path / "plain", "--set", "obs_norm=false")
+    want = load_policy(run)
+    _clone_of_results(run)
+    pol = load_policy(run)
+    assert pol.norm is None and np.array_equal(pol.theta, want.theta)
+
+
+def _damaged_export(run):
+    _clone_of_results(run)
+    p = run / "export" / "round_000002" / "policy.pt"
+    p.write_bytes(p.read_bytes()[:100])
+
+
+def _export_of_other_hidden(run):
+    _clone_of_results(run)
+    _other_hidden(run)
+
+
 def _truncate_newest(run):
     p = checkpoint.path_for(run / "checkpoints", 2)
     p.write_bytes(p.read_bytes()[:300])
@@ -157,6 +196,9 @@ def _no_config(run):
     (_truncate_newest, [], "cannot read checkpoint"),
     (_empty_newest, [], "cannot read checkpoint"),
     (_other_hidden, [], "holds a theta of 164 parameters, but the run's config.yaml (Swimmer-v4, hidden [4]) makes a policy of 48"),
+    (_damaged_export, [], "round_000002 is not a readable export ("),
+    (_export_of_other_hidden, [], "round_000002 holds a Swimmer-v4 policy that does not fit the run's config.yaml "
+                                  "(Swimmer-v4, hidden [4])"),
 ])
 def test_bad_input_is_one_line_error(run, tmp_path, capsys, spoil, argv, message):
     mine = shutil.copytree(run, tmp_path / "run")

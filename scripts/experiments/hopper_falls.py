@@ -42,7 +42,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("run", type=Path)
     p.add_argument("--episodes", type=int, default=10)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--round", type=int, default=None, help="the checkpoint's round (default: the newest)")
+    p.add_argument("--round", type=int, default=None, help="the checkpoint's round (default: the newest; a run without checkpoints: its export)")
     args = p.parse_args(argv)
     try:
         pol = load_policy(args.run, args.round)

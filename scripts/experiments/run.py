@@ -62,7 +62,7 @@ from fednpg.config import ALL_KEYS, RunConfig, from_dict, load_yaml
 from fednpg.diagnostics import FINAL_SHARE, final, step_diagnostics
 from fednpg.plot import plot_runs, read_metrics
 from fednpg.pool import usable_cpus
-from fednpg.runs import read_config, rounds_done, version_drift
+from fednpg.runs import export_dir, read_config, rounds_done, version_drift
 from fednpg.simulate import latest_resume_point
 from msgs_adapter.checks import ConfigError
 
@@ -340,7 +340,7 @@ def export_final(run: Run) -> Path | None:
     its checkpoints are not committed (stage_results.py), so this is the policy a clone can run.
     In a process of its own: a failed export (a full disk can abort TorchScript's writer) is
     reported, and the runs under way go on."""
-    out = run.path / "export" / f"round_{run.cfg.iterations:06d}"
+    out = export_dir(run.path, run.cfg.iterations)
     if out.is_dir() or not is_complete(run):
         return None
     tmp = out.with_name(f".{out.name}.tmp")
