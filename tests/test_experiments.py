@@ -132,6 +132,13 @@ def test_smallest_experiment_runs_resumes_and_restarts_a_broken_run(tmp_path, ca
     broken = metrics[0]  # a run killed in round 2, mid-line: it resumes from round 1's point
     whole = broken.read_text()
     broken.write_text("\n".join(whole.split("\n")[:2]) + "\n2,0.5,12")
+    args = xr.parser().parse_args(argv)
+    runs = xr.unique_runs(xr.plan(EXPERIMENTS, "cpu", xr.overrides_of(args), tmp_path), [name])
+    half = next(r for r in runs if r.path == broken.parent)  # the cost left is the half not yet run
+    assert xr.left_s(half) == pytest.approx(xr.STARTUP_S + (xr.estimate_s(half.cfg) - xr.STARTUP_S) / 2)
+    assert all(xr.left_s(r) == xr.estimate_s(r.cfg) for r in runs if r.cfg.seed != 0)  # not started
+    assert xr.main([*argv, "--dry-run"]) == 0
+    assert f"measured: the {len(metrics) - 1} complete run(s) took " in capsys.readouterr().out
     assert xr.main(argv) == 0
     out = capsys.readouterr().out
     assert "total: 1 runs to run" in out and "[  1/1]" in out

@@ -18,8 +18,10 @@ horizon budget (tracked by git, see stage_results.py), else ``runs/experiments``
 - A configuration listed by several experiments (Table 2's N = 8 ADMM run is also Figure 3's
   and the 100% agent-selection run) runs once, under the first such experiment by name; the
   others get a symlink to it.
-- Runs are started longest first (by the cost model below), two at a time by default: on a
-  2-core machine one run per core, each with one torch/BLAS thread.
+- Runs are started longest first (by the cost model below, counting a stopped run's remaining
+  rounds only), two at a time by default: on a 2-core machine one run per core, each with one
+  torch/BLAS thread. The plan also prints how far the complete runs' measured wall times were
+  from the model, and the time left at that rate.
 - When the last run of an experiment ends, its plots (``fednpg.plot.plot_runs``) and
   ``summary.md`` / ``summary.json`` are written: per configuration, the final reward (per seed
   the mean of ``mean_return`` over the last 10% of rounds, then mean +- std over seeds) beside
@@ -64,6 +66,7 @@ from fednpg.plot import plot_runs, read_metrics
 from fednpg.pool import usable_cpus
 from fednpg.runs import export_dir, read_config, rounds_done, version_drift
 from fednpg.simulate import latest_resume_point
+from fednpg_server_node.run_log import complete_rows
 from msgs_adapter.checks import ConfigError
 
 EXPERIMENTS_DIR = Path(__file__).resolve().parent
@@ -281,6 +284,26 @@ def estimate_s(cfg: RunConfig) -> float:
     return STARTUP_S + cfg.iterations * cfg.server.selected_count(cfg.agents) * per_agent * cfg.agent.steps / t_ref
 
 
+def left_s(run: Run) -> float:
+    """Single-core seconds still to run: a stopped run continues from its resume point, so only
+    its remaining rounds count (and one startup)."""
+    point = latest_resume_point(run.path) if (run.path / "config.yaml").is_file() else None
+    share = 1.0 - (int(point.name.split("_")[1]) / run.cfg.iterations if point else 0.0)
+    return STARTUP_S + (estimate_s(run.cfg) - STARTUP_S) * max(share, 0.0)
+
+
+def measured_speed(runs: list[Run]) -> tuple[float, int] | None:
+    """(wall time / the model's estimate, runs) over the complete runs in ``runs``: what the model
+    misses on this machine (other work on the cores, the learner's later rounds); None without any.
+    metrics.csv's wall_time_s adds up a run's sessions and leaves out its startups."""
+    real = est = 0.0
+    done = [r for r in runs if is_complete(r)]
+    for r in done:
+        real += float(complete_rows(r.path / "metrics.csv")[1][-1]["wall_time_s"])
+        est += estimate_s(r.cfg) - STARTUP_S
+    return (real / est, len(done)) if done and est > 0 else None
+
+
 def makespan_s(costs: list[float], jobs: int) -> float:
     """Wall time of running ``costs`` longest first on ``jobs`` slots (how ``execute`` schedules)."""
     lanes = [0.0] * jobs
@@ -398,8 +421,8 @@ def execute(todo: list[Run], jobs: int, root: Path, on_finished: Callable[[Run],
     """Run ``todo`` ``jobs`` at a time, longest first; ``on_finished(run)`` after each; the failed ones returned."""
     env = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
     workers = workers or max(1, usable_cpus() // jobs)  # each run's agents over its share of the cores
-    queue = sorted(todo, key=lambda r: estimate_s(r.cfg), reverse=True)
-    running: dict[subprocess.Popen, tuple[Run, float]] = {}
+    queue = sorted(todo, key=left_s, reverse=True)
+    running: dict[subprocess.Popen, tuple[Run, float, float]] = {}
     progress = Progress(len(todo), jobs)
     failed: list[Run] = []
     try:
@@ -419,19 +442,19 @@ def execute(todo: list[Run], jobs: int, root: Path, on_finished: Callable[[Run],
                 with open(log, "a") as f:
                     proc = subprocess.Popen(command(run, cfile, workers), stdout=f, stderr=subprocess.STDOUT,
                                             stdin=subprocess.DEVNULL, env=env)
-                running[proc] = (run, time.monotonic())
+                running[proc] = (run, time.monotonic(), left_s(run))
             time.sleep(0.5)
             for proc in [p for p in running if p.poll() is not None]:
-                run, started = running.pop(proc)
-                took, est = time.monotonic() - started, estimate_s(run.cfg)
+                run, started, est = running.pop(proc)
+                took = time.monotonic() - started
                 ok = proc.returncode == 0 and rounds_done(run.path) >= run.cfg.iterations
                 if ok:
                     progress.est_done += est
                     progress.real_done += took
                 else:
                     failed.append(run)
-                remaining = sum(estimate_s(r.cfg) for r in queue) + sum(
-                    max(estimate_s(r.cfg) - (time.monotonic() - t), 0.0) for r, t in running.values())
+                remaining = sum(left_s(r) for r in queue) + sum(
+                    max(e - (time.monotonic() - t), 0.0) for _, t, e in running.values())
                 status = f"done in {clock(took)} (est. {clock(est)})" if ok else \
                     f"FAILED (exit {proc.returncode}), see {log_file(run)}"
                 print(progress.finished(f"{run.path.relative_to(root)} {status}", remaining), flush=True)
@@ -604,12 +627,18 @@ def print_plan(chosen: list[Experiment], runs: dict[str, list[Run]], todo: list[
         counted |= paths
         shared = sum(r.shared for r in runs[exp.name])
         print(f"{exp.name}: {len(runs[exp.name])} runs ({shared} shared with an earlier experiment), "
-              f"{len(left)} left to run, est. {clock(sum(estimate_s(r.cfg) for r in left))} single-core")
+              f"{len(left)} left to run, est. {clock(sum(left_s(r) for r in left))} single-core")
         if dry_run:
             for r in left:
-                print(f"    {clock(estimate_s(r.cfg))}  {' '.join(command(r, config_file(r)))}")
-    print(f"total: {len(todo)} runs to run, est. {clock(sum(estimate_s(r.cfg) for r in todo))} single-core, "
-          f"{clock(makespan_s([estimate_s(r.cfg) for r in todo], jobs))} wall at --jobs {jobs}", flush=True)
+                print(f"    {clock(left_s(r))}  {' '.join(command(r, config_file(r)))}")
+    costs = [left_s(r) for r in todo]
+    print(f"total: {len(todo)} runs to run, est. {clock(sum(costs))} single-core, "
+          f"{clock(makespan_s(costs, jobs))} wall at --jobs {jobs}", flush=True)
+    speed = measured_speed(unique_runs(runs, [e.name for e in chosen]))
+    if speed and todo:
+        ratio, n = speed
+        print(f"measured: the {n} complete run(s) took {ratio:.2f}x the model's estimate; at that rate "
+              f"{clock(sum(costs) * ratio)} single-core, {clock(makespan_s(costs, jobs) * ratio)} wall", flush=True)
 
 
 def main(argv: list[str] | None = None) -> int:
