@@ -142,6 +142,9 @@ def cmd_export(args: argparse.Namespace) -> int:
     from .runs import export_dir
     pol = load_policy(args.run, args.round)
     out = Path(args.out) if args.out else export_dir(pol.run, pol.round)
+    if out.resolve() == pol.checkpoint.resolve():  # a clone of results/: keep the export's own record
+        print(f"{out} is the export this policy was read from: nothing written")
+        return 0
     for path in export(pol, out):
         print(f"wrote {path}")
     return 0

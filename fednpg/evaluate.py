@@ -8,8 +8,6 @@ trained. The env, its time limit and the action clipping are the rollout's too.
 """
 from __future__ import annotations
 
-import json
-import pickle
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,7 +23,7 @@ from fednpg_server_node.checkpoint import CheckpointError
 from msgs_adapter.checks import ConfigError
 
 from .config import RunConfig
-from .export import load_exported, theta_of
+from .export import read_export
 from .render import video_writer
 from .runs import export_dir, exported_rounds, read_config, server_checkpoint
 
@@ -65,12 +63,14 @@ def load_policy(run: str | Path, rnd: int | None = None) -> TrainedPolicy:
     cfg = read_config(run)
     try:
         path = server_checkpoint(run, rnd)
-    except CheckpointError:
+    except CheckpointError as err:
         exported = exported_rounds(run)
         want = exported[-1] if rnd is None and exported else rnd
-        if want not in exported:
-            raise
-        return _exported_policy(run, cfg, want)
+        if want in exported:
+            return _exported_policy(run, cfg, want)
+        if exported:
+            raise CheckpointError(f"{err}; its export/ holds round(s) {', '.join(map(str, exported))}") from None
+        raise
     state, _ = checkpoint.load(path)
     spec = policy_spec(cfg.env, cfg.agent.hidden, cfg.agent.mean_output)
     if state.theta.size != spec.d:
@@ -88,22 +88,12 @@ def load_policy(run: str | Path, rnd: int | None = None) -> TrainedPolicy:
 
 def _exported_policy(run: Path, cfg: RunConfig, rnd: int) -> TrainedPolicy:
     """The policy of ``run``'s export of round ``rnd``, for a run without its checkpoints (a clone
-    of results/, which commits a complete run's final export and not its checkpoints): theta and
-    the normaliser are the exported float64 copies, so it acts as the checkpoint did, bit for bit."""
+    of results/ commits a complete run's final export, not its checkpoints): the exported float64
+    copies of theta and the normaliser, so it acts as the checkpoint did, bit for bit."""
     out = export_dir(run, rnd)
-    try:
-        doc = json.loads((out / "policy.json").read_text())
-        module = load_exported(out)
-        made = (doc["env"], doc["obs_dim"], doc["act_dim"], tuple(doc["hidden"]), doc["activation"], doc["output"])
-    except (OSError, ValueError, KeyError, TypeError, RuntimeError, EOFError, pickle.UnpicklingError) as err:
-        raise CheckpointError(f"{out} is not a readable export ({type(err).__name__}: {err})") from None
     spec = policy_spec(cfg.env, cfg.agent.hidden, cfg.agent.mean_output)
-    if made != (cfg.env, spec.obs_dim, spec.act_dim, tuple(spec.hidden), spec.activation, spec.output):
-        raise CheckpointError(f"{out} holds a {doc.get('env')} policy that does not fit the run's config.yaml "
-                              f"({cfg.env}, hidden {list(cfg.agent.hidden)})")
-    norm = None if doc.get("obs_norm") is None else ObsNormalizer(
-        module.obs_mean.numpy(), module.obs_std.numpy(), float(module.obs_clip))
-    return TrainedPolicy(run, out, rnd, cfg, GaussianPolicy(spec), theta_of(module, spec), norm)
+    theta, norm = read_export(out, cfg.env, spec, cfg.agent.obs_clip if cfg.server.obs_norm else None)
+    return TrainedPolicy(run, out, rnd, cfg, GaussianPolicy(spec), theta, norm)
 
 
 Episodes = tuple[list[float], list[int], list[bool]]  # returns, lengths, and which ended by termination

@@ -19,7 +19,8 @@ import torch
 from torch import nn
 
 from fednpg_agent_node.policy import PolicySpec
-from fednpg_agent_node.rollout import make_env
+from fednpg_agent_node.rollout import ObsNormalizer, make_env
+from fednpg_server_node.checkpoint import CheckpointError
 
 from .config import versions
 
@@ -67,8 +68,8 @@ def to_module(pol: TrainedPolicy) -> ExportedPolicy:
     return module.eval()
 
 
-def theta_of(module: ExportedPolicy, spec: PolicySpec) -> np.ndarray:
-    """The flat theta ``to_module`` built ``module`` from, bit for bit (the copies are float64 both ways)."""
+def _theta_of(module: ExportedPolicy, spec: PolicySpec) -> np.ndarray:
+    """The flat theta ``to_module`` built ``module`` from, bit for bit (float64 copies both ways)."""
     theta = np.empty(spec.d)
     linears = [m for m in module.net if isinstance(m, nn.Linear)]
     for lin, (ws, bs) in zip(linears, spec.slices(), strict=True):
@@ -76,6 +77,83 @@ def theta_of(module: ExportedPolicy, spec: PolicySpec) -> np.ndarray:
         theta[bs] = lin.bias.detach().numpy()
     theta[-spec.act_dim:] = module.log_std.numpy()
     return theta
+
+
+def read_export(out: str | Path, env: str, spec: PolicySpec, obs_clip: float | None) -> tuple[
+        np.ndarray, ObsNormalizer | None]:
+    """(theta, normaliser) of the export in ``out``, which must be ``env``'s ``spec`` policy with
+    the run's clip ``obs_clip`` (None: a run without obs_norm). Checked as a checkpoint is, since
+    a clone of results/ has nothing else to evaluate: exactly the module's float64 tensors, finite,
+    std and clip positive, policy.json agreeing with policy.pt; else a one-line CheckpointError.
+    The module is built from ``spec``, never from policy.json's shapes."""
+    out = Path(out)
+    doc = _description(out, env, spec)
+    module = _module(out, spec)
+    norm = _normaliser(out, doc.get("obs_norm", "missing"), module, obs_clip)
+    if doc.get("log_std") != module.log_std.tolist():
+        raise _unusable(out, "policy.json and policy.pt disagree on log_std")
+    return _theta_of(module, spec), norm
+
+
+def _unusable(out: Path, why: str) -> CheckpointError:
+    return CheckpointError(f"{out} is not a usable export: {why}")
+
+
+def _description(out: Path, env: str, spec: PolicySpec) -> dict[str, Any]:
+    """policy.json, if it describes ``env``'s ``spec`` policy."""
+    try:
+        doc = json.loads((out / "policy.json").read_text())
+    except (OSError, ValueError) as err:
+        raise _unusable(out, f"policy.json cannot be read ({type(err).__name__})") from None
+    if not isinstance(doc, dict) or doc.get("format") != FORMAT:
+        raise _unusable(out, f"policy.json is not a {FORMAT} description")
+    keys = ("env", "obs_dim", "act_dim", "hidden", "activation", "output")
+    made = tuple(tuple(v) if isinstance(v := doc.get(k), list) else v for k in keys)
+    if made != (env, spec.obs_dim, spec.act_dim, tuple(spec.hidden), spec.activation, spec.output):
+        shapes = ", ".join(f"{k} {v}" for k, v in zip(keys[1:], made[1:]))
+        raise CheckpointError(f"{out} holds a {doc.get('env')} policy ({shapes}) that does not fit the run's "
+                              f"config.yaml ({env}, hidden {list(spec.hidden)})")
+    return doc
+
+
+def _module(out: Path, spec: PolicySpec) -> ExportedPolicy:
+    """``spec``'s module with policy.pt's tensors, if they are exactly its float64 ones, finite."""
+    module = ExportedPolicy(spec)
+    want = module.state_dict()
+    try:
+        state = torch.load(out / "policy.pt", weights_only=True)
+    except Exception as err:  # noqa: BLE001 -- a damaged zip or pickle raises any of a dozen types
+        raise _unusable(out, f"policy.pt cannot be read as a state_dict ({type(err).__name__})") from None
+    if not isinstance(state, dict) or set(state) != set(want):
+        raise _unusable(out, f"policy.pt does not hold the tensors {sorted(want)}")
+    for name, ref in want.items():
+        t = state[name]
+        if not isinstance(t, torch.Tensor) or t.dtype != torch.float64 or t.shape != ref.shape:
+            raise _unusable(out, f"policy.pt's {name} is not a float64 tensor of shape {tuple(ref.shape)}")
+        if name != "obs_clip" and not bool(torch.isfinite(t).all()):  # no clip is an infinite one
+            raise _unusable(out, f"policy.pt's {name} has NaN or infinite entries")
+    module.load_state_dict(state)
+    return module
+
+
+def _normaliser(out: Path, described: Any, module: ExportedPolicy, obs_clip: float | None) -> ObsNormalizer | None:
+    """The module's normaliser, if policy.json describes the same one and the run's config allows it."""
+    if described is None:  # none: a run without obs_norm, or a round before the first merge
+        if module.obs_mean.any() or not bool((module.obs_std == 1).all()) or not math.isinf(module.obs_clip):
+            raise _unusable(out, "policy.json has no obs_norm, but policy.pt normalises its observations")
+        return None
+    if not isinstance(described, dict) or sorted(described) != ["clip", "mean", "std"]:
+        raise _unusable(out, "policy.json's obs_norm is neither null nor {mean, std, clip}")
+    norm = ObsNormalizer(module.obs_mean.numpy(), module.obs_std.numpy(), float(module.obs_clip))
+    if obs_clip is None:
+        raise CheckpointError(f"{out} normalises its observations, but the run's config.yaml has obs_norm=false")
+    if norm.clip != obs_clip:
+        raise _unusable(out, f"its normaliser clips at {norm.clip:g}, the run's config.yaml at {obs_clip:g}")
+    if not (norm.std > 0).all():
+        raise _unusable(out, "its normaliser has a std that is not positive")
+    if (described["mean"], described["std"], described["clip"]) != (norm.mean.tolist(), norm.std.tolist(), norm.clip):
+        raise _unusable(out, "policy.json and policy.pt disagree on the normaliser")
+    return norm
 
 
 def describe(pol: TrainedPolicy) -> dict[str, Any]:

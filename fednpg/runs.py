@@ -83,10 +83,13 @@ def export_dir(run: str | Path, rnd: int) -> Path:
 
 
 def exported_rounds(run: str | Path) -> list[int]:
-    """The rounds with a whole export (policy.json and policy.pt) under ``RUN/export``, ascending."""
-    return sorted(int(m[1]) for p in (Path(run) / "export").glob("round_*")
-                  if (m := re.fullmatch(r"round_(\d+)", p.name)) and (p / "policy.json").is_file()
-                  and (p / "policy.pt").is_file())
+    """The rounds with an export (its policy.json) under ``RUN/export``, ascending."""
+    found = []
+    for p in (Path(run) / "export").glob("round_*/policy.json"):
+        m = re.fullmatch(r"round_(\d+)", p.parent.name)
+        if m and export_dir(run, int(m[1])) == p.parent:
+            found.append(int(m[1]))
+    return sorted(found)
 
 
 def _spans(nums: list[int]) -> str:

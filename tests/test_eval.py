@@ -146,8 +146,10 @@ def test_a_run_without_checkpoints_is_evaluated_from_its_export_bit_for_bit(run,
     capsys.readouterr()
     got, want = (_eval_json(capsys, str(r), "--episodes", "1", "--seed", "5") for r in (mine, run))
     assert got["deterministic"] == want["deterministic"] and got["stochastic"] == want["stochastic"]
-    assert main(["eval", str(mine), "--round", "1", "--episodes", "1"]) == 2  # only the final round is exported
-    assert "has no checkpoints" in capsys.readouterr().err
+    files = {p: p.read_bytes() for p in pol.checkpoint.iterdir()}
+    assert main(["export", str(mine)]) == 0  # re-exporting the export would overwrite its record of where it came from
+    assert "is the export this policy was read from: nothing written" in capsys.readouterr().out
+    assert {p: p.read_bytes() for p in pol.checkpoint.iterdir()} == files
 
 
 def test_an_export_without_obs_norm_loads_without_a_normaliser(tmp_path, capsys):
@@ -158,15 +160,45 @@ def test_an_export_without_obs_norm_loads_without_a_normaliser(tmp_path, capsys)
     assert pol.norm is None and np.array_equal(pol.theta, want.theta)
 
 
-def _damaged_export(run):
+def _export_file(run, name):
+    return run / "export" / "round_000002" / name
+
+
+def _edit_export_json(run, **changes):
     _clone_of_results(run)
-    p = run / "export" / "round_000002" / "policy.pt"
-    p.write_bytes(p.read_bytes()[:100])
+    doc = json.loads(_export_file(run, "policy.json").read_text())
+    doc.update(changes)
+    _export_file(run, "policy.json").write_text(json.dumps(doc))
+
+
+def _edit_export_tensor(run, name, edit):
+    _clone_of_results(run)
+    state = torch.load(_export_file(run, "policy.pt"), weights_only=True)
+    state[name] = edit(state[name])
+    torch.save(state, _export_file(run, "policy.pt"))
+
+
+def _nan_weight(t):
+    t = t.clone()
+    t[0, 0] = float("nan")
+    return t
+
+
+def _replace_export_file(name, data):
+    def spoil(run):
+        _clone_of_results(run)
+        _export_file(run, name).write_bytes(data)
+    return spoil
 
 
 def _export_of_other_hidden(run):
     _clone_of_results(run)
     _other_hidden(run)
+
+
+def _export_under_other_obs_norm(run):
+    _clone_of_results(run)
+    (run / "config.yaml").write_text((run / "config.yaml").read_text().replace("obs_norm: true", "obs_norm: false"))
 
 
 def _truncate_newest(run):
@@ -196,9 +228,27 @@ def _no_config(run):
     (_truncate_newest, [], "cannot read checkpoint"),
     (_empty_newest, [], "cannot read checkpoint"),
     (_other_hidden, [], "holds a theta of 164 parameters, but the run's config.yaml (Swimmer-v4, hidden [4]) makes a policy of 48"),
-    (_damaged_export, [], "round_000002 is not a readable export ("),
-    (_export_of_other_hidden, [], "round_000002 holds a Swimmer-v4 policy that does not fit the run's config.yaml "
-                                  "(Swimmer-v4, hidden [4])"),
+    (_clone_of_results, ["--round", "1"],
+     "has no checkpoints (checkpoints/round_*.npz); its export/ holds round(s) 2"),
+    (_replace_export_file("policy.pt", b"PK\x03\x04 not a zip"), [],
+     "round_000002 is not a usable export: policy.pt cannot be read as a state_dict ("),
+    (_replace_export_file("policy.json", b"[1, 2]"), [], "policy.json is not a fednpg-policy/1 description"),
+    (lambda run: _edit_export_json(run, hidden=[16, 16]), [],
+     "round_000002 holds a Swimmer-v4 policy (obs_dim 8, act_dim 2, hidden (16, 16), activation relu, output linear) "
+     "that does not fit the run's config.yaml (Swimmer-v4, hidden [8, 8])"),
+    (lambda run: _edit_export_json(run, obs_dim=10 ** 30), [], "does not fit the run's config.yaml"),
+    (lambda run: _edit_export_json(run, obs_norm=None), [],
+     "policy.json has no obs_norm, but policy.pt normalises its observations"),
+    (lambda run: _edit_export_json(run, log_std=[0.0, 0.0]), [], "policy.json and policy.pt disagree on log_std"),
+    (lambda run: _edit_export_tensor(run, "net.0.weight", _nan_weight), [],
+     "policy.pt's net.0.weight has NaN or infinite entries"),
+    (lambda run: _edit_export_tensor(run, "net.0.weight", lambda t: t.float()), [],
+     "policy.pt's net.0.weight is not a float64 tensor of shape (8, 8)"),
+    (lambda run: _edit_export_tensor(run, "obs_std", lambda t: -t), [], "has a std that is not positive"),
+    (lambda run: _edit_export_tensor(run, "obs_clip", lambda t: t + 1), [],
+     "its normaliser clips at 11, the run's config.yaml at 10"),
+    (_export_of_other_hidden, [], "that does not fit the run's config.yaml (Swimmer-v4, hidden [4])"),
+    (_export_under_other_obs_norm, [], "normalises its observations, but the run's config.yaml has obs_norm=false"),
 ])
 def test_bad_input_is_one_line_error(run, tmp_path, capsys, spoil, argv, message):
     mine = shutil.copytree(run, tmp_path / "run")
