@@ -6,6 +6,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import yaml
 
 SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "experiments" / "report.py"
 _spec = importlib.util.spec_from_file_location("experiments_report", SCRIPT)
@@ -195,3 +196,19 @@ def test_into_a_document_writes_the_report_there_and_copies_the_reward_plots_bes
     assert "- 3 of 57 runs complete" in text and "old numbers" not in text
     assert "(img/results/horizon/selection_swimmer_rewards.png)" in text
     assert (doc.parent / "img" / "results" / "horizon" / "selection_swimmer_rewards.png").read_bytes() == b"png"
+
+
+def test_machines_counts_the_runs_by_where_each_started_and_names_a_missing_cpu_record(tmp_path):
+    full = {"cpu": "Xeon", "cpu_id": "cpu family 6, model 207", "cpu_kernels": "torch AVX512", "torch": "2.13.0",
+            "numpy": "2.4.6"}
+    records = [full, full, {"torch": "2.13.0", "numpy": "2.4.6"}, {**full, "numpy": "2.5.0"}]
+    runs = []
+    for k, versions in enumerate(records):
+        (run := tmp_path / f"r{k}").mkdir()
+        (run / "config.yaml").write_text(yaml.safe_dump({"settings": {}, "versions": versions}))
+        runs.append(run)
+    text = rp.machines(runs)
+    # a numpy of its own is a machine of its own: it decides the bits too
+    assert text.count("run on ") + text.count("runs on ") == 3
+    assert "2 runs on Xeon (cpu family 6, model 207; torch AVX512), torch 2.13.0, numpy 2.4.6; 1 run on " in text
+    assert "1 run on a CPU not recorded, torch 2.13.0, numpy 2.4.6" in text

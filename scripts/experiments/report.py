@@ -7,7 +7,7 @@ plots, as run.py does when a set ends) and writes ``OUT/BUDGET/report.md``: Tabl
 Swimmer and Hopper with the paper's numbers beside ours (the default step rule and Algorithm
 1's own; the linear mean and, where the budget runs it, the paper's Tanh output), Figure 3's
 rewards and uplink, Figure 4's selection drop, the runs' step evidence (KL, line search,
-critic), wall time, and the verdicts. It can run while run.py works: runs
+critic), wall time, the machines the runs started on, and the verdicts. It can run while run.py works: runs
 still going are left out and each table says how many seeds it holds. ``--into DOC`` also
 puts the report, verdicts and tables, between DOC's ``report.py`` markers (BEGIN and END
 below), and copies each experiment's reward plot next to it, so the document's numbers are
@@ -33,6 +33,7 @@ import math
 import os
 import shutil
 import sys
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -42,6 +43,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import run as xr  # noqa: E402  (the runner next to this script: the plan and the summaries)
 
+from fednpg.config import load_yaml  # noqa: E402
 from fednpg.plot import t975  # noqa: E402
 from msgs_adapter.checks import ConfigError  # noqa: E402
 
@@ -294,11 +296,27 @@ def verdicts(exps: dict[str, Experiment]) -> list[str]:
     return lines + [""]
 
 
+def machine(run: Path) -> str:
+    """Where a run started, as its config.yaml recorded it: the CPU (name, family and model, the
+    kernels BLAS and torch chose) and the numeric packages, which decide its bits together."""
+    v = load_yaml(run / "config.yaml").get("versions") or {}
+    cpu = "; ".join(v[k] for k in ("cpu_id", "cpu_kernels") if k in v)
+    where = f"{v['cpu']} ({cpu})" if "cpu" in v and cpu else v.get("cpu", "a CPU not recorded")
+    return ", ".join([where, *(f"{k} {v[k]}" for k in ("torch", "numpy", "mujoco", "gymnasium") if k in v)])
+
+
+def machines(runs: list[Path]) -> str:
+    """One sentence: how many of ``runs`` started on each machine, the most used first."""
+    counts = Counter(machine(r) for r in runs)
+    return "Machines, as each run's config.yaml recorded its start (a resume on another is logged): " + "; ".join(
+        f"{n} run{'s' if n > 1 else ''} on {m}" for m, n in counts.most_common()) + "."
+
+
 def report(root: Path, budget: str) -> str:
     """report.md's text, from the complete runs under ``root`` (a budget directory)."""
     experiments = {e.name: e for e in xr.load_experiments()}
     runs = xr.plan(list(experiments.values()), budget, {}, root.parent)
-    exps, walls, complete, planned = {}, 0.0, 0, 0
+    exps, walls, complete, planned = {}, 0.0, [], 0
     for name in (*TABLE2, *FIG3, SELECTION):
         exp = experiments[name]
         summary = xr.summarize(exp, runs[name], budget, root / name)
@@ -307,13 +325,15 @@ def report(root: Path, budget: str) -> str:
         planned += len(owned)
         for r in owned:
             if xr.is_complete(r):
-                complete += 1
+                complete.append(r.path)
                 walls += float(xr.read_metrics(r.path)["wall_time_s"][-1])
     head = [f"# The paper beside ours: the {budget} budget", "",
-            f"{complete} of {planned} runs complete; {xr.clock(walls)} of one core summed over them. Final reward: "
-            "per seed the mean of mean_return over the last 10% of rounds, then mean ± std (ddof 1) over "
+            f"{len(complete)} of {planned} runs complete; {xr.clock(walls)} of one core summed over them. Final "
+            "reward: per seed the mean of mean_return over the last 10% of rounds, then mean ± std (ddof 1) over "
             "seeds; the paper's are over seeds 0-9. Each experiment's plots (each seed's trailing mean over 2% of "
             "the rounds, 95% t-intervals over seeds) are in its plots/ directory.", ""]
+    if complete:
+        head += [machines(complete), ""]
     body = [*table2(exps["table2_swimmer"], "Swimmer-v4"), *table2(exps["table2_hopper"], "Hopper-v4"),
             *fig3(exps["fig3_swimmer"], "Swimmer-v4"), *fig3(exps["fig3_humanoid"], "Humanoid-v4"),
             *selection(exps[SELECTION]), *evidence(exps)]
