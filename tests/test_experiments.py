@@ -137,8 +137,18 @@ def test_smallest_experiment_runs_resumes_and_restarts_a_broken_run(tmp_path, ca
     half = next(r for r in runs if r.path == broken.parent)  # the cost left is the half not yet run
     assert xr.left_s(half) == pytest.approx(xr.STARTUP_S + (xr.estimate_s(half.cfg) - xr.STARTUP_S) / 2)
     assert all(xr.left_s(r) == xr.estimate_s(r.cfg) for r in runs if r.cfg.seed != 0)  # not started
+    damaged, kept = metrics[1], metrics[2]  # a complete run whose wall time is unusable is left out, and said
+    good = damaged.read_text()
+    rows = good.rstrip("\n").split("\n")
+    last = rows[-1].split(",")
+    damaged.write_text("\n".join([*rows[:-1], ",".join([last[0], "nan", *last[2:]])]) + "\n")
+    measured = next(r for r in runs if r.path.resolve() == kept.parent.resolve())
+    ratio = float(kept.read_text().split("\n")[-2].split(",")[1]) / (xr.estimate_s(measured.cfg) - xr.STARTUP_S)
     assert xr.main([*argv, "--dry-run"]) == 0
-    assert f"measured: the {len(metrics) - 1} complete run(s) took " in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert f"against the model: Swimmer admm {ratio:.2f}x (1 run); 1 complete run(s) without a usable " in out
+    assert "0% of the estimate is of groups with no complete run" in out
+    damaged.write_text(good)
     assert xr.main(argv) == 0
     out = capsys.readouterr().out
     assert "total: 1 runs to run" in out and "[  1/1]" in out

@@ -198,17 +198,39 @@ def test_into_a_document_writes_the_report_there_and_copies_the_reward_plots_bes
     assert (doc.parent / "img" / "results" / "horizon" / "selection_swimmer_rewards.png").read_bytes() == b"png"
 
 
-def test_machines_counts_the_runs_by_where_each_started_and_names_a_missing_cpu_record(tmp_path):
-    full = {"cpu": "Xeon", "cpu_id": "cpu family 6, model 207", "cpu_kernels": "torch AVX512", "torch": "2.13.0",
-            "numpy": "2.4.6"}
-    records = [full, full, {"torch": "2.13.0", "numpy": "2.4.6"}, {**full, "numpy": "2.5.0"}]
+def _runs_with_versions(tmp_path, records):
     runs = []
     for k, versions in enumerate(records):
         (run := tmp_path / f"r{k}").mkdir()
         (run / "config.yaml").write_text(yaml.safe_dump({"settings": {}, "versions": versions}))
         runs.append(run)
+    return runs
+
+
+def test_machines_counts_the_runs_by_where_each_started_and_names_what_a_record_lacks(tmp_path):
+    full = {"cpu": "Xeon", "cpu_id": "cpu family 6, model 207", "cpu_kernels": "torch AVX512", "torch": "2.13.0",
+            "numpy": "2.4.6", "python": "3.11.7"}
+    runs = _runs_with_versions(tmp_path, [full, full, {"cpu": "Xeon", "torch": "2.13.0", "numpy": "2.4.6"},
+                                          {**full, "numpy": "2.5.0"}])
     text = rp.machines(runs)
-    # a numpy of its own is a machine of its own: it decides the bits too
+    # a numpy of its own is a machine of its own: it decides the bits too (python does not)
     assert text.count("run on ") + text.count("runs on ") == 3
-    assert "2 runs on Xeon (cpu family 6, model 207; torch AVX512), torch 2.13.0, numpy 2.4.6; 1 run on " in text
-    assert "1 run on a CPU not recorded, torch 2.13.0, numpy 2.4.6" in text
+    assert "2 runs on (Xeon; cpu family 6, model 207; torch AVX512), torch 2.13.0, numpy 2.4.6; 1 run on " in text
+    assert "1 run on (Xeon; cpu_id and cpu_kernels not recorded), torch 2.13.0, numpy 2.4.6" in text
+
+
+@pytest.mark.parametrize("versions", [["torch 2.13.0"], "torch", None, {"cpu": None, "cpu_id": 6, "torch": 2.13}])
+def test_a_malformed_versions_record_is_read_as_what_it_holds(tmp_path, versions):
+    text = rp.machines(_runs_with_versions(tmp_path, [versions]))
+    assert text.startswith("Machines, as each run's config.yaml recorded its start") and "1 run on (" in text
+    if isinstance(versions, dict):
+        assert "1 run on (6; cpu and cpu_kernels not recorded), torch 2.13." in text
+
+
+def test_the_header_names_the_machines_of_the_complete_runs_only(tmp_path):
+    run = _runs_with_versions(tmp_path, [{"cpu": "Xeon", "torch": "2.13.0"}])[0]
+    (run / "metrics.csv").write_text("round,wall_time_s\n1,1800.0\n2,3600.0\n")
+    head = "\n".join(rp.header("horizon", [run], 57))
+    assert "1 of 57 runs complete; 1:00:00 of one core summed over them." in head
+    assert "Machines, as each run's config.yaml recorded its start" in head and "1 run on (Xeon; " in head
+    assert "Machines" not in "\n".join(rp.header("horizon", [], 57))

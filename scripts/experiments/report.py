@@ -44,6 +44,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import run as xr  # noqa: E402  (the runner next to this script: the plan and the summaries)
 
 from fednpg.config import load_yaml  # noqa: E402
+from fednpg.runs import NUMERIC_DEPENDENCIES  # noqa: E402
 from fednpg.plot import t975  # noqa: E402
 from msgs_adapter.checks import ConfigError  # noqa: E402
 
@@ -298,11 +299,16 @@ def verdicts(exps: dict[str, Experiment]) -> list[str]:
 
 def machine(run: Path) -> str:
     """Where a run started, as its config.yaml recorded it: the CPU (name, family and model, the
-    kernels BLAS and torch chose) and the numeric packages, which decide its bits together."""
-    v = load_yaml(run / "config.yaml").get("versions") or {}
-    cpu = "; ".join(v[k] for k in ("cpu_id", "cpu_kernels") if k in v)
-    where = f"{v['cpu']} ({cpu})" if "cpu" in v and cpu else v.get("cpu", "a CPU not recorded")
-    return ", ".join([where, *(f"{k} {v[k]}" for k in ("torch", "numpy", "mujoco", "gymnasium") if k in v)])
+    kernels BLAS and torch chose) and the numeric packages, which decide its bits together; the
+    CPU fields it lacks are named, so an incomplete record does not read as another machine."""
+    recorded = load_yaml(run / "config.yaml").get("versions")
+    v = {str(k): str(x) for k, x in recorded.items() if x is not None} if isinstance(recorded, dict) else {}
+    missing = [k for k in ("cpu", "cpu_id", "cpu_kernels") if k not in v]
+    where = "; ".join(v[k] for k in ("cpu", "cpu_id", "cpu_kernels") if k in v)
+    if missing:
+        where += ("; " if where else "") + f"{' and '.join(missing)} not recorded"
+    packages = [f"{k} {v[k]}" for k in NUMERIC_DEPENDENCIES if k in v and not k.startswith("cpu")]
+    return ", ".join([f"({where})", *packages])
 
 
 def machines(runs: list[Path]) -> str:
@@ -312,11 +318,22 @@ def machines(runs: list[Path]) -> str:
         f"{n} run{'s' if n > 1 else ''} on {m}" for m, n in counts.most_common()) + "."
 
 
+def header(budget: str, complete: list[Path], planned: int) -> list[str]:
+    """The report's first lines: how many runs, their cost, the rule, the machines."""
+    walls = sum(w for r in complete if (w := xr.wall_time(r)) is not None)
+    head = [f"# The paper beside ours: the {budget} budget", "",
+            f"{len(complete)} of {planned} runs complete; {xr.clock(walls)} of one core summed over them. Final "
+            "reward: per seed the mean of mean_return over the last 10% of rounds, then mean ± std (ddof 1) over "
+            "seeds; the paper's are over seeds 0-9. Each experiment's plots (each seed's trailing mean over 2% of "
+            "the rounds, 95% t-intervals over seeds) are in its plots/ directory.", ""]
+    return head + ([machines(complete), ""] if complete else [])
+
+
 def report(root: Path, budget: str) -> str:
     """report.md's text, from the complete runs under ``root`` (a budget directory)."""
     experiments = {e.name: e for e in xr.load_experiments()}
     runs = xr.plan(list(experiments.values()), budget, {}, root.parent)
-    exps, walls, complete, planned = {}, 0.0, [], 0
+    exps, complete, planned = {}, [], 0
     for name in (*TABLE2, *FIG3, SELECTION):
         exp = experiments[name]
         summary = xr.summarize(exp, runs[name], budget, root / name)
@@ -326,14 +343,7 @@ def report(root: Path, budget: str) -> str:
         for r in owned:
             if xr.is_complete(r):
                 complete.append(r.path)
-                walls += float(xr.read_metrics(r.path)["wall_time_s"][-1])
-    head = [f"# The paper beside ours: the {budget} budget", "",
-            f"{len(complete)} of {planned} runs complete; {xr.clock(walls)} of one core summed over them. Final "
-            "reward: per seed the mean of mean_return over the last 10% of rounds, then mean ± std (ddof 1) over "
-            "seeds; the paper's are over seeds 0-9. Each experiment's plots (each seed's trailing mean over 2% of "
-            "the rounds, 95% t-intervals over seeds) are in its plots/ directory.", ""]
-    if complete:
-        head += [machines(complete), ""]
+    head = header(budget, complete, planned)
     body = [*table2(exps["table2_swimmer"], "Swimmer-v4"), *table2(exps["table2_hopper"], "Hopper-v4"),
             *fig3(exps["fig3_swimmer"], "Swimmer-v4"), *fig3(exps["fig3_humanoid"], "Humanoid-v4"),
             *selection(exps[SELECTION]), *evidence(exps)]

@@ -21,7 +21,7 @@ horizon budget (tracked by git, see stage_results.py), else ``runs/experiments``
 - Runs are started longest first (by the cost model below, counting a stopped run's remaining
   rounds only), two at a time by default: on a 2-core machine one run per core, each with one
   torch/BLAS thread. The plan also prints how far the complete runs' measured wall times were
-  from the model, and the time left at that rate.
+  from the model, per task and algorithm, and the time left at those rates.
 - When the last run of an experiment ends, its plots (``fednpg.plot.plot_runs``) and
   ``summary.md`` / ``summary.json`` are written: per configuration, the final reward (per seed
   the mean of ``mean_return`` over the last 10% of rounds, then mean +- std over seeds) beside
@@ -292,16 +292,39 @@ def left_s(run: Run) -> float:
     return STARTUP_S + (estimate_s(run.cfg) - STARTUP_S) * max(share, 0.0)
 
 
-def measured_speed(runs: list[Run]) -> tuple[float, int] | None:
-    """(wall time / the model's estimate, runs) over the complete runs in ``runs``: what the model
-    misses on this machine (other work on the cores, the learner's later rounds); None without any.
-    metrics.csv's wall_time_s adds up a run's sessions and leaves out its startups."""
-    real = est = 0.0
-    done = [r for r in runs if is_complete(r)]
-    for r in done:
-        real += float(complete_rows(r.path / "metrics.csv")[1][-1]["wall_time_s"])
-        est += estimate_s(r.cfg) - STARTUP_S
-    return (real / est, len(done)) if done and est > 0 else None
+def cost_group(cfg: RunConfig) -> str:
+    """Runs whose cost the model prices alike: one task, one algorithm (``Swimmer admm``)."""
+    return f"{cfg.env.split('-')[0]} {cfg.algo}"
+
+
+def wall_time(run: Path) -> float | None:
+    """A run's measured wall time so far (metrics.csv's last wall_time_s: its sessions added up,
+    its startups left out); None if that is missing, damaged or not positive."""
+    try:
+        wall = float(complete_rows(run / "metrics.csv")[1][-1]["wall_time_s"])
+    except (OSError, IndexError, KeyError, TypeError, ValueError):
+        return None
+    return wall if math.isfinite(wall) and wall > 0 else None
+
+
+def measured_rates(runs: list[Run]) -> tuple[dict[str, tuple[float, int]], int]:
+    """Per cost group, (wall time / the model's estimate, runs) over the complete runs in ``runs``,
+    as made on whatever machines their config.yaml records; and how many complete runs had no
+    usable wall time (left out)."""
+    real: dict[str, float] = {}
+    est: dict[str, float] = {}
+    count: dict[str, int] = {}
+    unusable = 0
+    for r in (r for r in runs if is_complete(r)):
+        wall = wall_time(r.path)
+        if wall is None:
+            unusable += 1
+            continue
+        g = cost_group(r.cfg)
+        real[g] = real.get(g, 0.0) + wall
+        est[g] = est.get(g, 0.0) + estimate_s(r.cfg) - STARTUP_S
+        count[g] = count.get(g, 0) + 1
+    return {g: (real[g] / est[g], count[g]) for g in real if est[g] > 0}, unusable
 
 
 def makespan_s(costs: list[float], jobs: int) -> float:
@@ -634,11 +657,16 @@ def print_plan(chosen: list[Experiment], runs: dict[str, list[Run]], todo: list[
     costs = [left_s(r) for r in todo]
     print(f"total: {len(todo)} runs to run, est. {clock(sum(costs))} single-core, "
           f"{clock(makespan_s(costs, jobs))} wall at --jobs {jobs}", flush=True)
-    speed = measured_speed(unique_runs(runs, [e.name for e in chosen]))
-    if speed and todo:
-        ratio, n = speed
-        print(f"measured: the {n} complete run(s) took {ratio:.2f}x the model's estimate; at that rate "
-              f"{clock(sum(costs) * ratio)} single-core, {clock(makespan_s(costs, jobs) * ratio)} wall", flush=True)
+    rates, unusable = measured_rates(unique_runs(runs, [e.name for e in chosen]))
+    if rates and todo:
+        scaled = [left_s(r) * rates.get(cost_group(r.cfg), (1.0, 0))[0] for r in todo]
+        unmeasured = sum(c for r, c in zip(todo, costs) if cost_group(r.cfg) not in rates) / sum(costs)
+        print("measured, complete runs' wall time against the model: " + ", ".join(
+            f"{g} {ratio:.2f}x ({n} run{'s' if n > 1 else ''})" for g, (ratio, n) in sorted(rates.items()))
+            + (f"; {unusable} complete run(s) without a usable wall_time_s left out" if unusable else ""))
+        print(f"  at those rates: {clock(sum(scaled))} single-core, {clock(makespan_s(scaled, jobs))} wall at "
+              f"--jobs {jobs}; {unmeasured:.0%} of the estimate is of groups with no complete run (the model's "
+              f"kept)", flush=True)
 
 
 def main(argv: list[str] | None = None) -> int:
