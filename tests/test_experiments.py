@@ -99,6 +99,17 @@ def test_cpu_budget_fits_two_hours_and_dry_run_prints_the_estimate(tmp_path, cap
     assert not any(tmp_path.iterdir())  # a dry run creates nothing
 
 
+def test_where_picks_the_runs_of_one_setting_value(tmp_path):
+    """Hopper's Tanh runs come after the linear set: --where mean_output=linear runs that set first."""
+    runs = xr.plan(EXPERIMENTS, "horizon", {}, tmp_path)
+    hopper = [e for e in EXPERIMENTS if e.name == "table2_hopper"]
+    every = xr.to_run(hopper, runs, None)
+    linear = xr.to_run(hopper, runs, None, [("mean_output", "linear")])
+    tanh = xr.to_run(hopper, runs, [0], [("mean_output", "tanh"), ("agents", 8)])
+    assert {r.cfg.agent.mean_output for r in linear} == {"linear"} and len(linear) == len(every) - 3
+    assert [(r.cfg.agent.mean_output, r.cfg.agents, r.cfg.seed) for r in tanh] == [("tanh", 8, 0)]
+
+
 def _smallest() -> str:
     """The experiment cheapest to smoke-run, by the same estimator, among those with several
     cpu seeds (the test runs seed 0 only and checks that the others are left to run)."""
@@ -182,6 +193,8 @@ budgets: {paper: {seeds: [0]}, cpu: {seeds: [0]}}
     (["all", "--budget", "gpu"], None, "invalid choice: 'gpu'"),
     (["all", "--jobs", "0"], None, "--jobs and --workers must be at least 1"),
     (["all", "--seeds", "0,x"], None, "seeds look like 0,1,2"),
+    (["all", "--where", "x"], None, "--where takes key=value, got 'x'"),
+    (["all", "--where", "colour=red"], None, "--where: unknown setting(s): colour"),
     (["tiny"], "name: tiny\nbase: [1", "cannot read config"),
     (["tiny"], GOOD.replace("env: Swimmer-v4", "env: Swimmer-v4, colour: red"), "unknown setting(s): colour"),
     (["tiny"], GOOD.replace("cpu: {seeds: [0]}", "cpu: {seeds: []}"), "budget cpu needs seeds"),

@@ -1,7 +1,7 @@
 """Run the paper's experiments (the YAML files next to this script) on a budget, resumably.
 
     python scripts/experiments/run.py SET [--budget cpu|horizon|paper] [--jobs 2] [--workers W] [--out DIR]
-                                          [--only EXPERIMENT] [--seeds 0,1] [--dry-run]
+                                          [--only EXPERIMENT] [--seeds 0,1] [--where KEY=VALUE] [--dry-run]
                                           [--iterations-override N] [--set KEY=VALUE]
 
 SET is ``all``, an experiment (``table2_swimmer``) or a group (``table2``: the experiments whose
@@ -622,6 +622,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--only", action="append", metavar="EXPERIMENT", help="only these experiments of SET (repeatable)")
     p.add_argument("--seeds", type=_seed_list, metavar="0,1", help="run only these seeds of each budget (the summary "
                    "covers every complete run)")
+    p.add_argument("--where", type=_condition, action="append", metavar="KEY=VALUE", help="run only the runs whose "
+                   "setting KEY is VALUE, e.g. mean_output=linear (repeatable; the summary covers every complete run)")
     p.add_argument("--dry-run", action="store_true", help="print the plan, its commands and cost; run nothing")
     p.add_argument("--workers", type=int, metavar="W", help="agent processes per run (default: cores / jobs, at "
                    "least 1); the results do not depend on it")
@@ -631,10 +633,22 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
-def to_run(chosen: list[Experiment], runs: dict[str, list[Run]], seeds: list[int] | None) -> list[Run]:
-    """The chosen experiments' runs that are not complete (of ``seeds`` only, if given), each once."""
+def _condition(text: str) -> tuple[str, Any]:
+    if "=" not in text:
+        raise argparse.ArgumentTypeError(f"--where takes key=value, got {text!r}")
+    return _key_value(text)
+
+
+def to_run(chosen: list[Experiment], runs: dict[str, list[Run]], seeds: list[int] | None,
+           where: list[tuple[str, Any]] | None = None) -> list[Run]:
+    """The chosen experiments' runs that are not complete (of ``seeds`` only, and with each
+    ``where`` setting's value, if given), each once."""
+    unknown = sorted({k for k, _ in where or []} - ALL_KEYS)
+    if unknown:
+        raise ConfigError(f"--where: unknown setting(s): {', '.join(unknown)}")
     return [r for r in unique_runs(runs, [e.name for e in chosen])
-            if not is_complete(r) and (seeds is None or r.cfg.seed in seeds)]
+            if not is_complete(r) and (seeds is None or r.cfg.seed in seeds)
+            and all(r.cfg.to_dict()[k] == v for k, v in where or [])]
 
 
 def print_plan(chosen: list[Experiment], runs: dict[str, list[Run]], todo: list[Run], jobs: int,
@@ -680,7 +694,7 @@ def main(argv: list[str] | None = None) -> int:
         out = Path(args.out or default_out(args.budget, overrides))
         runs = plan(experiments, args.budget, overrides, out)
         root = out / budget_dir(args.budget, overrides)
-        todo = to_run(chosen, runs, args.seeds)
+        todo = to_run(chosen, runs, args.seeds, args.where)
         print_plan(chosen, runs, todo, args.jobs, args.dry_run)
         if args.dry_run:
             return 0
