@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import platform
+import re
 from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
@@ -93,9 +94,24 @@ def from_saved(settings: dict[str, Any]) -> RunConfig:
     return from_dict(saved_settings(settings))
 
 
+class _Loader(yaml.SafeLoader):
+    """PyYAML's safe loader, except that ``1e-5`` is a float, as in YAML 1.2 and Python: PyYAML
+    follows YAML 1.1, reads it as the string '1e-5' (it wants 1.0e-5), and a setting such as
+    ``critic_lr: 1e-5`` was then refused as not a number."""
+
+
+_Loader.add_implicit_resolver("tag:yaml.org,2002:float", re.compile(r"^[-+]?(?:\d+\.?\d*|\.\d+)[eE][-+]?\d+$"),
+                              list("-+0123456789."))
+
+
+def parse_yaml(text: str) -> Any:
+    """A YAML document or a --set value, numbers in exponent form read as floats."""
+    return yaml.load(text, Loader=_Loader)  # noqa: S506 -- a subclass of SafeLoader
+
+
 def load_yaml(path: str | Path) -> dict[str, Any]:
     try:
-        data = yaml.safe_load(Path(path).read_text()) or {}
+        data = parse_yaml(Path(path).read_text()) or {}
     except (OSError, yaml.YAMLError) as err:
         raise ConfigError(f"cannot read config {path}: {str(err).splitlines()[0]}") from None
     if not isinstance(data, dict):

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from fednpg.cli import main
-from fednpg.config import from_dict
+from fednpg.config import from_dict, load_yaml
 from fednpg.simulate import build, run_round, simulate
 from fednpg_server_node import checkpoint
 
@@ -132,6 +132,18 @@ def test_bad_yaml_config(tmp_path, capsys):
     cfg.write_text("agents: [1, 2\n")
     assert main(["simulate", "--config", str(cfg), "--out", str(tmp_path / "x")]) == 2
     assert "cannot read config" in capsys.readouterr().err
+
+
+def test_a_number_in_exponent_form_is_a_number_in_flags_and_files(tmp_path, capsys):
+    """PyYAML (YAML 1.1) reads 1e-5 as a string; Humanoid's critic_lr is written so in the paper."""
+    (tmp_path / "c.yaml").write_text("critic_lr: 2e-5\nrho: 1E-2\n")
+    assert from_dict(load_yaml(tmp_path / "c.yaml")).agent.critic_lr == 2e-5
+    argv = ["simulate", "--config", str(tmp_path / "c.yaml"), "--set", "ppo_lr=3e-4", "--agents", "1",
+            "--iterations", "1", "--steps", "50", "--hidden", "4", "--quiet", "--workers", "1",
+            "--out", str(tmp_path / "r")]
+    assert main(argv) == 0
+    saved = load_yaml(tmp_path / "r" / "config.yaml")["settings"]
+    assert (saved["critic_lr"], saved["rho"], saved["ppo_lr"]) == (2e-5, 0.01, 3e-4)
 
 
 def test_plot_of_a_non_run_is_one_line_error(tmp_path, capsys):
