@@ -9,7 +9,8 @@ run's config.yaml, metrics.csv and log and each experiment's summaries, plots an
 checkpoint: one in progress needs only the point it will continue from (about 4.5 MB for
 eight Swimmer agents, and each commit of a new one stays in the history: stage running runs
 at a session's end), and a complete run none. A fresh checkout then resumes each run
-where the commit left it.
+where the commit left it. A run whose point is over POINT_LIMIT_MIB (Humanoid's, 354 MB) is
+held back, nothing of it staged: such runs must end within the session they start in.
 
 Commit results through this script only. The runner deletes a point once two newer ones
 exist, so a plain ``git add -A`` would commit a run's metrics without the point it resumes
@@ -33,6 +34,14 @@ from fednpg_server_node.run_log import parse_rows  # noqa: E402
 from msgs_adapter.checks import ConfigError  # noqa: E402
 
 ATTEMPTS = 3  # a point the runner replaces while it is being staged is chosen again
+# A resume point larger than this is not committed: each commit of one stays in the history for
+# good, and a submission's diff is capped at 256 MiB. Eight Swimmer agents' point is 4.5 MB;
+# eight Humanoid agents' is 354 MB, so Humanoid's runs must end within the session they start in.
+POINT_LIMIT_MIB = 64
+
+
+class TooLarge(ConfigError):
+    """A run still going whose resume point is too large to commit: it is held back, not failed."""
 
 
 class Git:
@@ -89,6 +98,10 @@ def stage_run(git: Git, run: Path) -> Path | None:
     for _ in range(ATTEMPTS):
         point = None if rounds_done(run) >= cfg.iterations else latest_resume_point(run)
         keep = point_files(point, cfg.agents) if point else set()
+        size = sum(f.stat().st_size for f in keep if f.is_file()) / 2**20
+        if size > POINT_LIMIT_MIB:
+            raise TooLarge(f"its resume point {point.name} is {size:.0f} MiB, over the {POINT_LIMIT_MIB} MiB a "
+                           f"commit may carry: let it end within a session")
         tracked = set(git.tracked(run / "checkpoints"))
         stale = sorted(tracked - keep)
         if stale:
@@ -104,21 +117,24 @@ def stage_run(git: Git, run: Path) -> Path | None:
     raise ConfigError(f"{problem}, {ATTEMPTS} times; its last commit's state is kept in the index")
 
 
-def stage(root: Path) -> tuple[list[tuple[Path, Path | None]], list[str]]:
-    """Stage every run under ``root``, then the experiments' own files; (run, point) staged, and the runs skipped."""
+def stage(root: Path) -> tuple[list[tuple[Path, Path | None]], list[str], list[str]]:
+    """Stage every run under ``root``, then the experiments' own files; (run, point) staged, the runs
+    skipped (a failure), and the runs held back (a point too large to commit)."""
     git = Git(root)
     if git.ignored(root):
         raise ConfigError(f"{root} is ignored by git: only a tracked tree (results/) is staged")
-    kept, skipped = [], {}
+    kept, skipped, held = [], {}, {}
     for run in run_dirs(root):
         try:
             kept.append((run, stage_run(git, run)))
+        except TooLarge as err:
+            held[run] = f"{run.relative_to(root)}: {err}"
         except ConfigError as err:  # e.g. a config.yaml half-written by a run starting now
             skipped[run] = f"{run.relative_to(root)}: {err}"
     git("add", "-A", "--", str(root))  # the points are skip-worktree: a rotated one stays staged
-    for run in skipped:
+    for run in [*skipped, *held]:
         git("reset", "-q", "--", str(run), check=False)  # back to its last commit's state, which resumes
-    return kept, list(skipped.values())
+    return kept, list(skipped.values()), list(held.values())
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -130,7 +146,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if not root.is_dir():
             raise ConfigError(f"no runs under {root}")
-        kept, skipped = stage(root)
+        kept, skipped, held = stage(root)
         going = [(r, pt) for r, pt in kept if rounds_done(r) < read_config(r).iterations]
     except ConfigError as err:
         print(f"stage_results.py: error: {err}", file=sys.stderr)
@@ -139,6 +155,8 @@ def main(argv: list[str] | None = None) -> int:
     for run, point in going:
         where = f"resumes from {point.name}" if point else "has no resume point yet: starts again from round 0"
         print(f"    {run.relative_to(root)} {where}")
+    for line in held:
+        print(f"    not staged, held back: {line}")
     for line in skipped:
         print(f"stage_results.py: not staged: {line}", file=sys.stderr)
     return 1 if skipped else 0
