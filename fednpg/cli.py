@@ -8,6 +8,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+import yaml
+
 from fednpg_agent_node.state_io import StateError
 from fednpg_server_node.checkpoint import CheckpointError
 from fednpg_server_node.live import DEFAULT_PORT
@@ -15,7 +17,7 @@ from msgs_adapter.checks import ConfigError, positive
 from msgs_adapter.envelope import EnvelopeError
 from msgs_adapter.mcap_io import LogError
 
-from .config import RunConfig, from_dict, load_yaml, parse_yaml, saved_settings
+from .config import RunConfig, from_dict, load_yaml, saved_settings
 
 
 def _hidden(text: str) -> list[int]:
@@ -29,7 +31,10 @@ def _key_value(text: str) -> tuple[str, Any]:
     key, sep, value = text.partition("=")
     if not sep:
         raise argparse.ArgumentTypeError(f"--set takes key=value, got {text!r}")
-    return key, parse_yaml(value)
+    try:
+        return key, yaml.safe_load(value)
+    except yaml.YAMLError as err:
+        raise argparse.ArgumentTypeError(f"{text!r}: the value is not YAML ({str(err).splitlines()[0]})") from None
 
 
 def add_run_options(p: argparse.ArgumentParser) -> None:

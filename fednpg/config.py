@@ -55,11 +55,24 @@ class RunConfig:
         return d
 
 
+# Settings whose value is a float: PyYAML follows YAML 1.1, which reads 1e-5 as the string
+# '1e-5' (it wants 1.0e-5), so such a string given for one of these is the number it spells.
+FLOAT_KEYS = frozenset(f.name for cls in (AgentConfig, ServerConfig) for f in dataclasses.fields(cls)
+                       if type(f.default) is float)
+_EXPONENT = re.compile(r"[-+]?(?:\d+\.?\d*|\.\d+)[eE][-+]?\d+")
+
+
+def _as_numbers(values: dict[str, Any]) -> dict[str, Any]:
+    return {k: float(v) if k in FLOAT_KEYS and isinstance(v, str) and _EXPONENT.fullmatch(v) else v
+            for k, v in values.items()}
+
+
 def from_dict(values: dict[str, Any]) -> RunConfig:
     """Build and validate a RunConfig from flat keys (task defaults fill the rest)."""
     unknown = sorted(set(values) - ALL_KEYS)
     if unknown:
         raise ConfigError(f"unknown setting(s): {', '.join(unknown)} (known: {', '.join(sorted(ALL_KEYS))})")
+    values = _as_numbers(values)
     env = values.get("env", RunConfig.env)
     if not isinstance(env, str) or not env:
         raise ConfigError(f"env must be a gymnasium id like Swimmer-v4, got {env!r}")
@@ -94,24 +107,9 @@ def from_saved(settings: dict[str, Any]) -> RunConfig:
     return from_dict(saved_settings(settings))
 
 
-class _Loader(yaml.SafeLoader):
-    """PyYAML's safe loader, except that ``1e-5`` is a float, as in YAML 1.2 and Python: PyYAML
-    follows YAML 1.1, reads it as the string '1e-5' (it wants 1.0e-5), and a setting such as
-    ``critic_lr: 1e-5`` was then refused as not a number."""
-
-
-_Loader.add_implicit_resolver("tag:yaml.org,2002:float", re.compile(r"^[-+]?(?:\d+\.?\d*|\.\d+)[eE][-+]?\d+$"),
-                              list("-+0123456789."))
-
-
-def parse_yaml(text: str) -> Any:
-    """A YAML document or a --set value, numbers in exponent form read as floats."""
-    return yaml.load(text, Loader=_Loader)  # noqa: S506 -- a subclass of SafeLoader
-
-
 def load_yaml(path: str | Path) -> dict[str, Any]:
     try:
-        data = parse_yaml(Path(path).read_text()) or {}
+        data = yaml.safe_load(Path(path).read_text()) or {}
     except (OSError, yaml.YAMLError) as err:
         raise ConfigError(f"cannot read config {path}: {str(err).splitlines()[0]}") from None
     if not isinstance(data, dict):

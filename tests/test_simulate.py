@@ -118,6 +118,7 @@ def test_selection_keeps_the_agents_and_the_server_in_step():
     (["--algo", "sgd"], "algo must be one of admm, fednpg, fednpg-cg, fedppo"),
     (["--env", "NoSuchEnv-v0"], "env 'NoSuchEnv-v0' cannot be made"),
     (["--set", "colour=blue"], "unknown setting(s): colour"),
+    (["--set", "critic_lr=1e-x"], "critic_lr must be a positive finite number, got '1e-x'"),
     (["--fraction", "0"], "fraction must be in (0.0, 1.0]"),
     (["--hidden", "64,64", "--set", "max_dense_d=10", "--algo", "fednpg"], "exceeds max_dense_d=10"),
 ])
@@ -125,6 +126,14 @@ def test_bad_config_is_one_line_error(tmp_path, capsys, argv, message):
     assert main(["simulate", "--out", str(tmp_path / "x"), "--quiet", *argv]) == 2
     err = capsys.readouterr().err.strip()
     assert message in err and len(err.splitlines()) == 1, err
+
+
+def test_a_set_value_that_is_not_yaml_is_an_argument_error_not_a_traceback(tmp_path, capsys):
+    with pytest.raises(SystemExit) as done:
+        main(["simulate", "--out", str(tmp_path / "x"), "--set", "hidden=[64"])
+    assert done.value.code == 2
+    assert capsys.readouterr().err.splitlines()[-1] == (
+        "fednpg simulate: error: argument --set: 'hidden=[64': the value is not YAML (while parsing a flow sequence)")
 
 
 def test_bad_yaml_config(tmp_path, capsys):

@@ -368,6 +368,11 @@ def resumable(run: Run) -> bool:
     return (run.path / "config.yaml").is_file() and latest_resume_point(run.path) is not None
 
 
+def run_workers(jobs: int, workers: int | None) -> int:
+    """Agent processes per run: ``workers``, else each run's share of the cores."""
+    return workers or max(1, usable_cpus() // jobs)
+
+
 def command(run: Run, cfile: Path, workers: int = 1) -> list[str]:
     head = [sys.executable, "-m", "fednpg.cli", "simulate", "--out", str(run.path), "--workers", str(workers)]
     return [*head, "--resume"] if resumable(run) else [*head, "--config", str(cfile)]
@@ -443,7 +448,7 @@ def execute(todo: list[Run], jobs: int, root: Path, on_finished: Callable[[Run],
             workers: int | None = None) -> list[Run]:
     """Run ``todo`` ``jobs`` at a time, longest first; ``on_finished(run)`` after each; the failed ones returned."""
     env = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-    workers = workers or max(1, usable_cpus() // jobs)  # each run's agents over its share of the cores
+    workers = run_workers(jobs, workers)
     queue = sorted(todo, key=left_s, reverse=True)
     running: dict[subprocess.Popen, tuple[Run, float, float]] = {}
     progress = Progress(len(todo), jobs)
@@ -646,13 +651,23 @@ def to_run(chosen: list[Experiment], runs: dict[str, list[Run]], seeds: list[int
     unknown = sorted({k for k, _ in where or []} - ALL_KEYS)
     if unknown:
         raise ConfigError(f"--where: unknown setting(s): {', '.join(unknown)}")
-    return [r for r in unique_runs(runs, [e.name for e in chosen])
-            if not is_complete(r) and (seeds is None or r.cfg.seed in seeds)
-            and all(r.cfg.to_dict()[k] == v for k, v in where or [])]
+    listed = unique_runs(runs, [e.name for e in chosen])
+    for k, v in where or []:  # a typo would otherwise run nothing, and say nothing
+        values = {repr(r.cfg.to_dict()[k]) for r in listed}
+        if not any(_same(r.cfg.to_dict()[k], v) for r in listed):
+            raise ConfigError(f"--where {k}={v!r} matches no run of the chosen experiments (they have "
+                              f"{', '.join(sorted(values))})")
+    return [r for r in listed if not is_complete(r) and (seeds is None or r.cfg.seed in seeds)
+            and all(_same(r.cfg.to_dict()[k], v) for k, v in where or [])]
+
+
+def _same(setting: Any, value: Any) -> bool:
+    """Equal, and a truth value never equal to a number (YAML's 'true' is not agents=1)."""
+    return isinstance(setting, bool) == isinstance(value, bool) and setting == value
 
 
 def print_plan(chosen: list[Experiment], runs: dict[str, list[Run]], todo: list[Run], jobs: int,
-               dry_run: bool) -> None:
+               dry_run: bool, workers: int | None = None) -> None:
     """Per experiment: runs, how many are left, single-core cost; then the whole set's wall time.
 
     A shared run is counted under the first chosen experiment listing it, so the lines add up.
@@ -667,7 +682,7 @@ def print_plan(chosen: list[Experiment], runs: dict[str, list[Run]], todo: list[
               f"{len(left)} left to run, est. {clock(sum(left_s(r) for r in left))} single-core")
         if dry_run:
             for r in left:
-                print(f"    {clock(left_s(r))}  {' '.join(command(r, config_file(r)))}")
+                print(f"    {clock(left_s(r))}  {' '.join(command(r, config_file(r), run_workers(jobs, workers)))}")
     costs = [left_s(r) for r in todo]
     print(f"total: {len(todo)} runs to run, est. {clock(sum(costs))} single-core, "
           f"{clock(makespan_s(costs, jobs))} wall at --jobs {jobs}", flush=True)
@@ -695,7 +710,7 @@ def main(argv: list[str] | None = None) -> int:
         runs = plan(experiments, args.budget, overrides, out)
         root = out / budget_dir(args.budget, overrides)
         todo = to_run(chosen, runs, args.seeds, args.where)
-        print_plan(chosen, runs, todo, args.jobs, args.dry_run)
+        print_plan(chosen, runs, todo, args.jobs, args.dry_run, args.workers)
         if args.dry_run:
             return 0
         root.mkdir(parents=True, exist_ok=True)
