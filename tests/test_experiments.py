@@ -93,9 +93,17 @@ def test_cpu_budget_fits_two_hours_and_dry_run_prints_the_estimate(tmp_path, cap
     costs = [xr.estimate_s(r.cfg) for r in xr.unique_runs(runs, list(runs))]
     wall = xr.makespan_s(costs, 2)
     assert 3600 < wall <= CPU_WALL_LIMIT_S
-    assert xr.main(["all", "--dry-run", "--out", str(tmp_path)]) == 0
+    assert xr.main(["all", "--dry-run", "--out", str(tmp_path), "--workers", "1"]) == 0
     out = capsys.readouterr().out
     assert f"total: {len(costs)} runs to run, est. {xr.clock(sum(costs))} single-core, {xr.clock(wall)} wall" in out
+    # one run at a time: alone on one worker it is the sum; on two, a run's agents split over both
+    # (N = 1 runs cannot), so between half the sum and the sum
+    walls = {}
+    for w in (1, 2):
+        assert xr.main(["all", "--dry-run", "--out", str(tmp_path), "--jobs", "1", "--workers", str(w)]) == 0
+        h, m, sec = capsys.readouterr().out.split(" wall at --jobs 1")[0].rsplit(" ", 1)[1].split(":")
+        walls[w] = 3600 * int(h) + 60 * int(m) + int(sec)
+    assert walls[1] == int(sum(costs)) and sum(costs) / 2 < walls[2] < 0.9 * sum(costs)
     assert not any(tmp_path.iterdir())  # a dry run creates nothing
 
 

@@ -668,7 +668,8 @@ def _same(setting: Any, value: Any) -> bool:
 
 def print_plan(chosen: list[Experiment], runs: dict[str, list[Run]], todo: list[Run], jobs: int,
                dry_run: bool, workers: int | None = None) -> None:
-    """Per experiment: runs, how many are left, single-core cost; then the whole set's wall time.
+    """Per experiment: runs, how many are left, single-core cost; then the whole set's wall time
+    (each run's agents spread over its workers, as if they parallelised fully: an optimistic bound).
 
     A shared run is counted under the first chosen experiment listing it, so the lines add up.
     """
@@ -684,8 +685,10 @@ def print_plan(chosen: list[Experiment], runs: dict[str, list[Run]], todo: list[
             for r in left:
                 print(f"    {clock(left_s(r))}  {' '.join(command(r, config_file(r), run_workers(jobs, workers)))}")
     costs = [left_s(r) for r in todo]
+    w = run_workers(jobs, workers)
+    spread = [min(w, r.cfg.server.selected_count(r.cfg.agents)) for r in todo]  # a run's agents over its workers
     print(f"total: {len(todo)} runs to run, est. {clock(sum(costs))} single-core, "
-          f"{clock(makespan_s(costs, jobs))} wall at --jobs {jobs}", flush=True)
+          f"{clock(makespan_s([c / k for c, k in zip(costs, spread)], jobs))} wall at --jobs {jobs}", flush=True)
     rates, unusable = measured_rates(unique_runs(runs, [e.name for e in chosen]))
     if rates and todo:
         scaled = [left_s(r) * rates.get(cost_group(r.cfg), (1.0, 0))[0] for r in todo]
@@ -693,7 +696,8 @@ def print_plan(chosen: list[Experiment], runs: dict[str, list[Run]], todo: list[
         print("measured, complete runs' wall time against the model: " + ", ".join(
             f"{g} {ratio:.2f}x ({n} run{'s' if n > 1 else ''})" for g, (ratio, n) in sorted(rates.items()))
             + (f"; {unusable} complete run(s) without a usable wall_time_s left out" if unusable else ""))
-        print(f"  at those rates: {clock(sum(scaled))} single-core, {clock(makespan_s(scaled, jobs))} wall at "
+        wall = makespan_s([c / k for c, k in zip(scaled, spread)], jobs)
+        print(f"  at those rates: {clock(sum(scaled))} single-core, {clock(wall)} wall at "
               f"--jobs {jobs}; {unmeasured:.0%} of the estimate is of groups with no complete run (the model's "
               f"kept)", flush=True)
 
