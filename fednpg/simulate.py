@@ -92,11 +92,16 @@ def save_resume_point(out: Path, pool: AgentPool, server: FedServer, meta: dict)
     return final
 
 
+def point_round(point: Path) -> int:
+    """The round a resume point (``round_000120``) continues from."""
+    return int(point.name.split("_")[1])
+
+
 def latest_resume_point(out: Path) -> Path | None:
     """The newest point whose round metrics.csv holds in full (its row is written first, but a
     crash can still lose an unsynced row: the point before it is then taken)."""
     done = rounds_done(out)
-    found = [p for p in sorted(_points(out).glob("round_*")) if int(p.name.split("_")[1]) <= done]
+    found = [p for p in sorted(_points(out).glob("round_*")) if point_round(p) <= done]
     return found[-1] if found else None
 
 

@@ -65,7 +65,7 @@ from fednpg.diagnostics import FINAL_SHARE, final, step_diagnostics
 from fednpg.plot import plot_runs, read_metrics
 from fednpg.pool import usable_cpus
 from fednpg.runs import export_dir, read_config, rounds_done, version_drift
-from fednpg.simulate import latest_resume_point
+from fednpg.simulate import latest_resume_point, point_round
 from fednpg_server_node.run_log import complete_rows
 from msgs_adapter.checks import ConfigError
 
@@ -288,7 +288,7 @@ def left_s(run: Run) -> float:
     """Single-core seconds still to run: a stopped run continues from its resume point, so only
     its remaining rounds count (and one startup)."""
     point = latest_resume_point(run.path) if (run.path / "config.yaml").is_file() else None
-    share = 1.0 - (int(point.name.split("_")[1]) / run.cfg.iterations if point else 0.0)
+    share = 1.0 - (point_round(point) / run.cfg.iterations if point else 0.0)
     return STARTUP_S + (estimate_s(run.cfg) - STARTUP_S) * max(share, 0.0)
 
 
@@ -449,8 +449,9 @@ def execute(todo: list[Run], jobs: int, root: Path, on_finished: Callable[[Run],
     """Run ``todo`` ``jobs`` at a time, longest first; ``on_finished(run)`` after each; the failed ones returned."""
     env = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
     workers = run_workers(jobs, workers)
-    queue = sorted(todo, key=left_s, reverse=True)
-    running: dict[subprocess.Popen, tuple[Run, float, float]] = {}
+    cost = {r.path: left_s(r) for r in todo}  # a waiting run's resume point does not move
+    queue = sorted(todo, key=lambda r: cost[r.path], reverse=True)
+    running: dict[subprocess.Popen, tuple[Run, float]] = {}
     progress = Progress(len(todo), jobs)
     failed: list[Run] = []
     try:
@@ -470,19 +471,19 @@ def execute(todo: list[Run], jobs: int, root: Path, on_finished: Callable[[Run],
                 with open(log, "a") as f:
                     proc = subprocess.Popen(command(run, cfile, workers), stdout=f, stderr=subprocess.STDOUT,
                                             stdin=subprocess.DEVNULL, env=env)
-                running[proc] = (run, time.monotonic(), left_s(run))
+                running[proc] = (run, time.monotonic())
             time.sleep(0.5)
             for proc in [p for p in running if p.poll() is not None]:
-                run, started, est = running.pop(proc)
-                took = time.monotonic() - started
+                run, started = running.pop(proc)
+                took, est = time.monotonic() - started, cost[run.path]
                 ok = proc.returncode == 0 and rounds_done(run.path) >= run.cfg.iterations
                 if ok:
                     progress.est_done += est
                     progress.real_done += took
                 else:
                     failed.append(run)
-                remaining = sum(left_s(r) for r in queue) + sum(
-                    max(e - (time.monotonic() - t), 0.0) for _, t, e in running.values())
+                remaining = sum(cost[r.path] for r in queue) + sum(
+                    max(cost[r.path] - (time.monotonic() - t), 0.0) for r, t in running.values())
                 status = f"done in {clock(took)} (est. {clock(est)})" if ok else \
                     f"FAILED (exit {proc.returncode}), see {log_file(run)}"
                 print(progress.finished(f"{run.path.relative_to(root)} {status}", remaining), flush=True)
@@ -673,6 +674,8 @@ def print_plan(chosen: list[Experiment], runs: dict[str, list[Run]], todo: list[
 
     A shared run is counted under the first chosen experiment listing it, so the lines add up.
     """
+    cost = {r.path: left_s(r) for r in todo}  # each reads the run's metrics.csv: once
+    w = run_workers(jobs, workers)
     counted: set[Path] = set()
     for exp in chosen:
         paths = {r.path for r in runs[exp.name]}
@@ -680,18 +683,17 @@ def print_plan(chosen: list[Experiment], runs: dict[str, list[Run]], todo: list[
         counted |= paths
         shared = sum(r.shared for r in runs[exp.name])
         print(f"{exp.name}: {len(runs[exp.name])} runs ({shared} shared with an earlier experiment), "
-              f"{len(left)} left to run, est. {clock(sum(left_s(r) for r in left))} single-core")
+              f"{len(left)} left to run, est. {clock(sum(cost[r.path] for r in left))} single-core")
         if dry_run:
             for r in left:
-                print(f"    {clock(left_s(r))}  {' '.join(command(r, config_file(r), run_workers(jobs, workers)))}")
-    costs = [left_s(r) for r in todo]
-    w = run_workers(jobs, workers)
+                print(f"    {clock(cost[r.path])}  {' '.join(command(r, config_file(r), w))}")
+    costs = [cost[r.path] for r in todo]
     spread = [min(w, r.cfg.server.selected_count(r.cfg.agents)) for r in todo]  # a run's agents over its workers
     print(f"total: {len(todo)} runs to run, est. {clock(sum(costs))} single-core, "
           f"{clock(makespan_s([c / k for c, k in zip(costs, spread)], jobs))} wall at --jobs {jobs}", flush=True)
     rates, unusable = measured_rates(unique_runs(runs, [e.name for e in chosen]))
     if rates and todo:
-        scaled = [left_s(r) * rates.get(cost_group(r.cfg), (1.0, 0))[0] for r in todo]
+        scaled = [c * rates.get(cost_group(r.cfg), (1.0, 0))[0] for r, c in zip(todo, costs)]
         unmeasured = sum(c for r, c in zip(todo, costs) if cost_group(r.cfg) not in rates) / sum(costs)
         print("measured, complete runs' wall time against the model: " + ", ".join(
             f"{g} {ratio:.2f}x ({n} run{'s' if n > 1 else ''})" for g, (ratio, n) in sorted(rates.items()))

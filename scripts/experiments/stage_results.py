@@ -29,7 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import run as xr  # noqa: E402  (the runner next to this script: budgets and default directories)
 
 from fednpg.runs import read_config, rounds_done  # noqa: E402
-from fednpg.simulate import latest_resume_point  # noqa: E402
+from fednpg.simulate import latest_resume_point, point_round  # noqa: E402
 from fednpg_server_node.run_log import parse_rows  # noqa: E402
 from msgs_adapter.checks import ConfigError  # noqa: E402
 
@@ -87,7 +87,7 @@ def index_problem(git: Git, run: Path, point: Path | None, agents: int) -> str |
         return f"the index holds {len(tracked)} checkpoint file(s), not the {agents + 1} of {point.name}"
     rows = parse_rows(git.staged_text(run / "metrics.csv"))[1]
     staged = int(rows[-1]["round"]) if rows else 0
-    if int(point.name.split("_")[1]) > staged:
+    if point_round(point) > staged:
         return f"{point.name} is past the staged metrics.csv (round {staged})"
     return None
 
