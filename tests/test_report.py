@@ -231,6 +231,6 @@ def test_the_header_names_the_machines_of_the_complete_runs_only(tmp_path):
     run = _runs_with_versions(tmp_path, [{"cpu": "Xeon", "torch": "2.13.0"}])[0]
     (run / "metrics.csv").write_text("round,wall_time_s\n1,1800.0\n2,3600.0\n")
     head = "\n".join(rp.header("horizon", [run], 57))
-    assert "1 of 57 runs complete; 1:00:00 of one core summed over them." in head
+    assert "1 of 57 runs complete; 1:00:00 of wall time summed over them (a run with several worker processes used as many cores)." in head
     assert "Machines, as each run's config.yaml recorded its start" in head and "1 run on (Xeon; " in head
     assert "Machines" not in "\n".join(rp.header("horizon", [], 57))
