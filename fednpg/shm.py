@@ -63,9 +63,11 @@ def shm_in_use() -> set[str]:
 
 class ShmLedger:
     """Which Fast DDS files the watched processes own, noted every ``interval_s`` while
-    they live (a process killed within that time of starting its participant is missed)."""
+    they live (a process killed within that time of starting its participant is missed; a
+    look costs about a millisecond, and a node can die a few tenths of a second after it
+    starts)."""
 
-    def __init__(self, interval_s: float = 0.5):
+    def __init__(self, interval_s: float = 0.1):
         self.procs: list[subprocess.Popen] = []
         self.locks: set[str] = set()
         self._stop = threading.Event()

@@ -188,30 +188,47 @@ def test_teardown_removes_its_own_shm_files_and_nobody_elses(tmp_path, monkeypat
     for name in foreign:
         open(SHM + name, "w").close()
     cleaned: dict[str, set[str]] = {}
-    clean = ShmLedger.clean
+    clean, watch, ledgers = ShmLedger.clean, ShmLedger.watch, {}
 
     def spy(ledger: ShmLedger) -> list[str]:
         removed = clean(ledger)
         cleaned.update(removed=set(removed), owned=set(ledger.locks))
         return removed
+
+    def watch_spy(ledger: ShmLedger, proc: subprocess.Popen) -> None:
+        ledgers.setdefault("ledger", ledger)
+        watch(ledger, proc)
     monkeypatch.setattr(ShmLedger, "clean", spy)
+    monkeypatch.setattr(ShmLedger, "watch", watch_spy)
     out, killed = tmp_path / "run", {}
 
     def kill_agent_1():
-        wait_for(lambda: len(metrics_rows(out)) >= 1, 120, "round 1")
-        agent = next(int(line.split()[0]) for line in our_processes(out) if "agent_1.yaml" in line)
-        killed["locks"] = held_locks(agent)
-        os.kill(agent, signal.SIGKILL)
+        """Once round 1 is in and the ledger has seen agent 1's lock files: an agent killed
+        before the ledger's first look at them is the documented blind spot, not this test's
+        subject (it failed so when agent 1 died 0.3 s after it started)."""
+        try:
+            wait_for(lambda: len(metrics_rows(out)) >= 1, 120, "round 1", step=0.01)
+            agent = next(p for p in ledgers["ledger"].procs if "agent_1.yaml" in " ".join(p.args))
+
+            def noted() -> set[str]:
+                locks = held_locks(agent.pid)
+                return locks if locks and locks <= ledgers["ledger"].locks else set()
+            killed["locks"] = wait_for(noted, 10, "the ledger to note agent 1's lock files", step=0.01)
+            os.kill(agent.pid, signal.SIGKILL)
+        except Exception as e:  # raised again in the test's thread, not lost in this one
+            killed["error"] = e
     killer = threading.Thread(target=kill_agent_1)
     killer.start()
-    cfg = from_dict({**SWIMMER_3, "agents": 2, "iterations": 4, "steps": 300, "hidden": [16, 16]})
+    cfg = from_dict({**SWIMMER_3, "agents": 2, "iterations": 5, "steps": 300, "hidden": [16, 16]})
     try:
-        assert run(cfg, out, LaunchOptions(round_timeout_s=3, domain_id=fresh_domain()), progress=False) == 0
+        assert run(cfg, out, LaunchOptions(round_timeout_s=2, domain_id=fresh_domain()), progress=False) == 0
     finally:
         killer.join()
         for name in foreign:
             if os.path.exists(SHM + name):
                 os.unlink(SHM + name)
+    if "error" in killed:
+        raise killed["error"]
     assert killed["locks"] <= cleaned["owned"]
     segment = {name for lock in killed["locks"] if "port" not in lock for name in locked_by(lock)}
     assert segment and not segment & set(os.listdir(SHM)), segment
