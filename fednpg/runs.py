@@ -39,9 +39,21 @@ def version_drift(run: str | Path) -> list[str]:
 
 def rewrite_settings(out: Path, cfg: RunConfig) -> None:
     """Replace a run's settings (a resumed run extended to more rounds), keeping the rest."""
+    _update_config(out, lambda doc: doc.update(settings=cfg.to_dict()))
+
+
+def note_launch(out: Path, start_round: int, workers: int) -> None:
+    """Add to config.yaml's ``launches`` the round a session of the run starts from and its agent
+    worker processes: with metrics.csv's wall times, what the run cost in core time."""
+    _update_config(out, lambda doc: doc.setdefault("launches", []).append(
+        {"round": int(start_round), "workers": int(workers)}))
+
+
+def _update_config(out: Path, change) -> None:
+    """Change config.yaml's document in place, written whole or not at all."""
     path = out / "config.yaml"
     doc = yaml.safe_load(path.read_text())
-    doc["settings"] = cfg.to_dict()
+    change(doc)
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(yaml.safe_dump(doc, sort_keys=False))
     tmp.replace(path)

@@ -24,7 +24,7 @@ from msgs_adapter.envelope import Envelope
 
 from .config import RunConfig
 from .pool import AgentPool
-from .runs import rounds_done, write_config
+from .runs import note_launch, rounds_done, write_config
 
 KEEP_RESUME_POINTS = 2
 
@@ -129,6 +129,7 @@ def simulate(cfg: RunConfig, out: str | Path, progress: bool = True, workers: in
     try:
         if resume:
             server = resume_server(cfg, out, pool, server)
+        note_launch(out, server.state.round, workers)
         meta = checkpoint_meta(cfg)
         rec = RunRecorder(out, cfg.keep_checkpoints, meta, append=resume, upto=server.state.round)
         bar = Progress(cfg.iterations, start=server.state.round) if progress else None

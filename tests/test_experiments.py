@@ -14,8 +14,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
-from fednpg.config import RunConfig
+from fednpg.config import RunConfig, from_dict
+from fednpg.runs import write_config
 from fednpg_agent_node.config import PAPER_TASKS
 
 SCRIPTS = Path(__file__).resolve().parents[1] / "scripts" / "experiments"
@@ -118,6 +120,39 @@ def test_where_picks_the_runs_of_one_setting_value(tmp_path):
     assert [(r.cfg.agent.mean_output, r.cfg.agents, r.cfg.seed) for r in tanh] == [("tanh", 8, 0)]
 
 
+def _timed_run(tmp_path: Path, launches: object, agents: int = 2, rounds: int = 6) -> Path:
+    """A run directory whose every round took 10 s of wall time, with ``launches`` as config.yaml's
+    record (None: none, as before launches were recorded)."""
+    run = tmp_path / "timed"
+    write_config(run, from_dict({"env": "Swimmer-v4", "agents": agents, "iterations": rounds}))
+    if launches is not None:
+        doc = yaml.safe_load((run / "config.yaml").read_text())
+        (run / "config.yaml").write_text(yaml.safe_dump({**doc, "launches": launches}))
+    (run / "metrics.csv").write_text("round,wall_time_s\n" + "".join(f"{r},{10.0 * r}\n" for r in range(1, rounds + 1)))
+    return run
+
+
+@pytest.mark.parametrize("launches,agents,cost", [
+    (None, 2, 60.0),  # before launches were recorded: one worker
+    ([{"round": 0, "workers": 2}], 2, 120.0),
+    ([{"round": 0, "workers": 4}], 2, 120.0),  # at most one worker per agent is busy
+    ([{"round": 0, "workers": 1}, {"round": 3, "workers": 2}], 2, 90.0),
+    ([{"round": 3, "workers": 2}], 2, 90.0),  # an old run resumed under the record: its first rounds on one
+    # killed after round 5 of a launch from round 4, resumed from round 2: rounds 3-6 were the last launch's
+    ([{"round": 0, "workers": 1}, {"round": 4, "workers": 2}, {"round": 2, "workers": 1}], 2, 60.0),
+    ("two", 2, None), ([{"round": 0}], 2, None), ([{"round": 0, "workers": 0}], 2, None),
+])
+def test_core_time_prices_each_round_by_the_workers_of_the_launch_that_ran_it(tmp_path, launches, agents, cost):
+    assert xr.core_time(_timed_run(tmp_path, launches, agents)) == cost
+
+
+def test_core_time_of_a_run_with_a_missing_round_is_unknown(tmp_path):
+    run = _timed_run(tmp_path, None)
+    rows = (run / "metrics.csv").read_text().splitlines()
+    (run / "metrics.csv").write_text("\n".join(rows[:3] + rows[4:]) + "\n")
+    assert xr.core_time(run) is None
+
+
 def _smallest() -> str:
     """The experiment cheapest to smoke-run, by the same estimator, among those with several
     cpu seeds (the test runs seed 0 only and checks that the others are left to run)."""
@@ -162,7 +197,7 @@ def test_smallest_experiment_runs_resumes_and_restarts_a_broken_run(tmp_path, ca
     last = rows[-1].split(",")
     damaged.write_text("\n".join([*rows[:-1], ",".join([last[0], "nan", *last[2:]])]) + "\n")
     measured = next(r for r in runs if r.path.resolve() == kept.parent.resolve())
-    ratio = float(kept.read_text().split("\n")[-2].split(",")[1]) / (xr.estimate_s(measured.cfg) - xr.STARTUP_S)
+    ratio = xr.core_time(kept.parent) / (xr.estimate_s(measured.cfg) - xr.STARTUP_S)
     assert xr.main([*argv, "--dry-run"]) == 0
     out = capsys.readouterr().out
     assert f"against the model: Swimmer admm {ratio:.2f}x (1 run); 1 complete run(s) without a usable " in out

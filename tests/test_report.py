@@ -8,6 +8,8 @@ from pathlib import Path
 import pytest
 import yaml
 
+from fednpg.config import from_dict
+
 SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "experiments" / "report.py"
 _spec = importlib.util.spec_from_file_location("experiments_report", SCRIPT)
 rp = importlib.util.module_from_spec(_spec)
@@ -229,8 +231,11 @@ def test_a_malformed_versions_record_is_read_as_what_it_holds(tmp_path, versions
 
 def test_the_header_names_the_machines_of_the_complete_runs_only(tmp_path):
     run = _runs_with_versions(tmp_path, [{"cpu": "Xeon", "torch": "2.13.0"}])[0]
+    doc = yaml.safe_load((run / "config.yaml").read_text())
+    doc.update(settings=from_dict({"agents": 2, "iterations": 2}).to_dict(), launches=[{"round": 0, "workers": 2}])
+    (run / "config.yaml").write_text(yaml.safe_dump(doc))
     (run / "metrics.csv").write_text("round,wall_time_s\n1,1800.0\n2,3600.0\n")
     head = "\n".join(rp.header("horizon", [run], 57))
-    assert "1 of 57 runs complete; 1:00:00 of wall time summed over them (a run with several worker processes used as many cores)." in head
+    assert "1 of 57 runs complete; 1:00:00 of wall time summed over them, 2:00:00 of core time" in head
     assert "Machines, as each run's config.yaml recorded its start" in head and "1 run on (Xeon; " in head
     assert "Machines" not in "\n".join(rp.header("horizon", [], 57))

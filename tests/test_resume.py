@@ -167,6 +167,8 @@ def test_sigkill_at_any_moment_then_resume_gives_the_uninterrupted_run(tmp_path)
     assert latest_resume_point(run).name == "round_000004"
     assert main(["simulate", "--resume", "--out", str(run), "--workers", "1", "--quiet"]) == 0
     same_run(tmp_path / "straight", run, 12)
+    launches = yaml.safe_load((run / "config.yaml").read_text())["launches"]
+    assert launches == [{"round": 0, "workers": 2}, {"round": 4, "workers": 1}]  # what run.py's rates price
 
 
 @pytest.mark.parametrize("algo,fraction", [("admm", 0.67), ("fednpg-cg", 1.0), ("fedppo", 1.0)])

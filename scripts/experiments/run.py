@@ -20,8 +20,9 @@ horizon budget (tracked by git, see stage_results.py), else ``runs/experiments``
   others get a symlink to it.
 - Runs are started longest first (by the cost model below, counting a stopped run's remaining
   rounds only), two at a time by default: on a 2-core machine one run per core, each with one
-  torch/BLAS thread. The plan also prints how far the complete runs' measured wall times were
-  from the model, per task and algorithm, and the time left at those rates.
+  torch/BLAS thread. The plan also prints how far the complete runs' measured core times (wall
+  time times agent workers, as config.yaml's ``launches`` records them) were from the model,
+  per task and algorithm, and the time left at those rates.
 - When the last run of an experiment ends, its plots (``fednpg.plot.plot_runs``) and
   ``summary.md`` / ``summary.json`` are written: per configuration, the final reward (per seed
   the mean of ``mean_return`` over the last 10% of rounds, then mean +- std over seeds) beside
@@ -307,21 +308,41 @@ def wall_time(run: Path) -> float | None:
     return wall if math.isfinite(wall) and wall > 0 else None
 
 
+def core_time(run: Path) -> float | None:
+    """A run's measured cost so far in core-seconds, its startups left out: each round's wall time
+    (metrics.csv's wall_time_s) times the agent workers of the launch that ran it (config.yaml's
+    ``launches``; one before they were recorded), at most one per agent of the round. None if a
+    wall time or a launch record is missing or damaged."""
+    try:
+        cfg = read_config(run)
+        walls = {0: 0.0, **{int(r["round"]): float(r["wall_time_s"]) for r in complete_rows(run / "metrics.csv")[1]}}
+        marks = [(int(x["round"]), int(x["workers"])) for x in load_yaml(run / "config.yaml").get("launches") or []]
+    except (OSError, ConfigError, KeyError, TypeError, ValueError, AttributeError):
+        return None
+    busy, total = cfg.server.selected_count(cfg.agents), 0.0
+    for rnd in range(1, max(walls) + 1):  # a round ran under the last launch that started before it
+        workers = next((w for start, w in reversed(marks) if start < rnd), 1)
+        if rnd not in walls or rnd - 1 not in walls or workers < 1:
+            return None
+        total += (walls[rnd] - walls[rnd - 1]) * min(workers, busy)
+    return total if math.isfinite(total) and total > 0 else None
+
+
 def measured_rates(runs: list[Run]) -> tuple[dict[str, tuple[float, int]], int]:
-    """Per cost group, (wall time / the model's estimate, runs) over the complete runs in ``runs``,
+    """Per cost group, (core time / the model's estimate, runs) over the complete runs in ``runs``,
     as made on whatever machines their config.yaml records; and how many complete runs had no
-    usable wall time (left out)."""
+    usable core time (left out)."""
     real: dict[str, float] = {}
     est: dict[str, float] = {}
     count: dict[str, int] = {}
     unusable = 0
     for r in (r for r in runs if is_complete(r)):
-        wall = wall_time(r.path)
-        if wall is None:
+        cost = core_time(r.path)
+        if cost is None:
             unusable += 1
             continue
         g = cost_group(r.cfg)
-        real[g] = real.get(g, 0.0) + wall
+        real[g] = real.get(g, 0.0) + cost
         est[g] = est.get(g, 0.0) + estimate_s(r.cfg) - STARTUP_S
         count[g] = count.get(g, 0) + 1
     return {g: (real[g] / est[g], count[g]) for g in real if est[g] > 0}, unusable
@@ -695,9 +716,9 @@ def print_plan(chosen: list[Experiment], runs: dict[str, list[Run]], todo: list[
     if rates and todo:
         scaled = [c * rates.get(cost_group(r.cfg), (1.0, 0))[0] for r, c in zip(todo, costs)]
         unmeasured = sum(c for r, c in zip(todo, costs) if cost_group(r.cfg) not in rates) / sum(costs)
-        print("measured, complete runs' wall time against the model: " + ", ".join(
+        print("measured, complete runs' core time against the model: " + ", ".join(
             f"{g} {ratio:.2f}x ({n} run{'s' if n > 1 else ''})" for g, (ratio, n) in sorted(rates.items()))
-            + (f"; {unusable} complete run(s) without a usable wall_time_s left out" if unusable else ""))
+            + (f"; {unusable} complete run(s) without a usable wall_time_s or launches left out" if unusable else ""))
         wall = makespan_s([c / k for c, k in zip(scaled, spread)], jobs)
         print(f"  at those rates: {clock(sum(scaled))} single-core, {clock(wall)} wall at "
               f"--jobs {jobs}; {unmeasured:.0%} of the estimate is of groups with no complete run (the model's "
