@@ -104,13 +104,15 @@ def test_a_point_too_large_to_commit_holds_its_run_back_and_stages_the_rest(repo
     simulate(from_dict({**SMALL, "iterations": 4}), runs / "done", progress=False)
     simulate(from_dict({**SMALL, "iterations": 4}), runs / "going", progress=False)
     rewrite_settings(runs / "going", from_dict({**SMALL, "iterations": 10}))
+    (runs / "logs").mkdir()
+    (runs / "logs" / "going.log").write_text("round    4/10\n")  # the runner's progress log, beside the run
     size = sum(f.stat().st_size for f in (runs / "going" / "checkpoints" / "resume" / "round_000004").iterdir())
     monkeypatch.setattr(stage_results, "POINT_LIMIT_MIB", size / 2**20 * 0.9)
     assert stage_results.main([]) == 0  # a held-back run is the rule working, not a failure
     out = capsys.readouterr().out
     assert "not staged, held back: exp/going: its resume point round_000004 is " in out and "let it end" in out
     staged = git(repo, "diff", "--cached", "--name-only").split()
-    assert "results/horizon/exp/done/metrics.csv" in staged and not any("/going/" in f for f in staged)
+    assert "results/horizon/exp/done/metrics.csv" in staged and not any("going" in f for f in staged), staged
     monkeypatch.setattr(stage_results, "POINT_LIMIT_MIB", size / 2**20 * 1.1)
     assert stage_results.main([]) == 0
     assert checkpoints_tracked(repo, "going") == point(4)

@@ -8,8 +8,9 @@ description: >-
   explicit H_i would be 4.2 TB per agent per round. cpu budget cuts, hard: 10 iterations
   instead of 3000 and seed 0 only, so the reward curves show the start of training and
   nothing about final rewards; the uplink per agent per round is exact at any length.
-  horizon budget cuts: 300 iterations instead of 3000, seed 0 only (one run costs about
-  20-30 min of one core per 100 iterations, so the three take about 4 h), enough to show
+  horizon budget cuts: 300 iterations instead of 3000, seed 0 only (measured on two agent
+  workers: 51 min of wall time each for ADMM and FedNPG, 70 min for FedPPO, 2:52 for the three;
+  34-46 min of core time per 100 iterations), enough to show
   learning (1.2M steps), not final rewards. A run's resume point is 354 MB, too large to
   commit (stage_results.py holds it back), so each must end within the session it starts in:
   run them at a session's start with --jobs 1.

@@ -174,7 +174,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         sim = spot_run(args.budget, exprun.overrides_of(args), Path(args.out))
         if not exprun.is_complete(sim) and exprun.execute([sim], 1, sim.path.parents[1], lambda _: None):
-            raise RuntimeError(f"the simulator run failed, see {exprun.log_file(sim)}")
+            raise RuntimeError(f"the simulator run failed, see {exprun.log_file(sim.path)}")
         here = sim.path.parents[1] / "ros_spot_check"
         run_ros(sim, here / "ros")
         rep = compare(sim.path, here / "ros")

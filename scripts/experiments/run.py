@@ -403,8 +403,9 @@ def config_file(run: Run) -> Path:
     return run.path.parent / "configs" / f"{run.path.name}.yaml"
 
 
-def log_file(run: Run) -> Path:
-    return run.path.parent / "logs" / f"{run.path.name}.log"
+def log_file(run: Path) -> Path:
+    """The progress log of the run directory ``run``: beside it, in its experiment's logs/."""
+    return run.parent / "logs" / f"{run.name}.log"
 
 
 def export_final(run: Run) -> Path | None:
@@ -481,7 +482,7 @@ def execute(todo: list[Run], jobs: int, root: Path, on_finished: Callable[[Run],
                 run = queue.pop(0)
                 if run.path.exists() and not resumable(run):
                     shutil.rmtree(run.path)  # stopped before its first resume point: start again
-                cfile, log = config_file(run), log_file(run)
+                cfile, log = config_file(run), log_file(run.path)
                 cfile.parent.mkdir(parents=True, exist_ok=True)
                 log.parent.mkdir(parents=True, exist_ok=True)
                 cfile.write_text(yaml.safe_dump(run.cfg.to_dict(), sort_keys=False))
@@ -506,7 +507,7 @@ def execute(todo: list[Run], jobs: int, root: Path, on_finished: Callable[[Run],
                 remaining = sum(cost[r.path] for r in queue) + sum(
                     max(cost[r.path] - (time.monotonic() - t), 0.0) for r, t in running.values())
                 status = f"done in {clock(took)} (est. {clock(est)})" if ok else \
-                    f"FAILED (exit {proc.returncode}), see {log_file(run)}"
+                    f"FAILED (exit {proc.returncode}), see {log_file(run.path)}"
                 print(progress.finished(f"{run.path.relative_to(root)} {status}", remaining), flush=True)
                 on_finished(run)
     except BaseException:  # Ctrl-C, or a fault of run.py itself: no run goes on without its runner

@@ -10,7 +10,7 @@ checkpoint: one in progress needs only the point it will continue from (about 4.
 eight Swimmer agents, and each commit of a new one stays in the history: stage running runs
 at a session's end), and a complete run none. A fresh checkout then resumes each run
 where the commit left it. A run whose point is over POINT_LIMIT_MIB (Humanoid's, 354 MB) is
-held back, nothing of it staged: such runs must end within the session they start in.
+held back, nothing of it (nor its log) staged: such runs must end within the session they start in.
 
 Commit results through this script only. The runner deletes a point once two newer ones
 exist, so a plain ``git add -A`` would commit a run's metrics without the point it resumes
@@ -132,8 +132,8 @@ def stage(root: Path) -> tuple[list[tuple[Path, Path | None]], list[str], list[s
         except ConfigError as err:  # e.g. a config.yaml half-written by a run starting now
             skipped[run] = f"{run.relative_to(root)}: {err}"
     git("add", "-A", "--", str(root))  # the points are skip-worktree: a rotated one stays staged
-    for run in [*skipped, *held]:
-        git("reset", "-q", "--", str(run), check=False)  # back to its last commit's state, which resumes
+    for run in [*skipped, *held]:  # back to its last commit's state, which resumes; its log too
+        git("reset", "-q", "--", str(run), str(xr.log_file(run)), check=False)
     return kept, list(skipped.values()), list(held.values())
 
 
