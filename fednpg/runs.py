@@ -3,6 +3,7 @@ server's (fednpg_server_node.run_log), shared by the simulator and the ROS serve
 from __future__ import annotations
 
 import re
+from collections.abc import Callable
 from pathlib import Path
 
 import yaml
@@ -45,14 +46,19 @@ def rewrite_settings(out: Path, cfg: RunConfig) -> None:
 def note_launch(out: Path, start_round: int, workers: int) -> None:
     """Add to config.yaml's ``launches`` the round a session of the run starts from and its agent
     worker processes: with metrics.csv's wall times, what the run cost in core time."""
-    _update_config(out, lambda doc: doc.setdefault("launches", []).append(
-        {"round": int(start_round), "workers": int(workers)}))
+    def add(doc: dict) -> None:
+        launches = doc.get("launches") or []
+        if not isinstance(launches, list):
+            raise ConfigError(f"{out / 'config.yaml'}: launches must be a list of {{round, workers}}, "
+                              f"got {type(launches).__name__}")
+        doc["launches"] = [*launches, {"round": int(start_round), "workers": int(workers)}]
+    _update_config(out, add)
 
 
-def _update_config(out: Path, change) -> None:
+def _update_config(out: Path, change: Callable[[dict], None]) -> None:
     """Change config.yaml's document in place, written whole or not at all."""
     path = out / "config.yaml"
-    doc = yaml.safe_load(path.read_text())
+    doc = load_yaml(path)
     change(doc)
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(yaml.safe_dump(doc, sort_keys=False))

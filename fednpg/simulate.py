@@ -129,9 +129,10 @@ def simulate(cfg: RunConfig, out: str | Path, progress: bool = True, workers: in
     try:
         if resume:
             server = resume_server(cfg, out, pool, server)
-        note_launch(out, server.state.round, workers)
         meta = checkpoint_meta(cfg)
         rec = RunRecorder(out, cfg.keep_checkpoints, meta, append=resume, upto=server.state.round)
+        if server.state.round < cfg.iterations:  # after metrics.csv is cut back to the round it starts from
+            note_launch(out, server.state.round, workers)
         bar = Progress(cfg.iterations, start=server.state.round) if progress else None
         try:
             while server.state.round < cfg.iterations:

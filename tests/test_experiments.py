@@ -141,6 +141,8 @@ def _timed_run(tmp_path: Path, launches: object, agents: int = 2, rounds: int = 
     # killed after round 5 of a launch from round 4, resumed from round 2: rounds 3-6 were the last launch's
     ([{"round": 0, "workers": 1}, {"round": 4, "workers": 2}, {"round": 2, "workers": 1}], 2, 60.0),
     ("two", 2, None), ([{"round": 0}], 2, None), ([{"round": 0, "workers": 0}], 2, None),
+    ([{"round": 0, "workers": True}], 2, None), ([{"round": 0, "workers": 2.9}], 2, None),
+    ([{"round": "0", "workers": 2}], 2, None),
 ])
 def test_core_time_prices_each_round_by_the_workers_of_the_launch_that_ran_it(tmp_path, launches, agents, cost):
     assert xr.core_time(_timed_run(tmp_path, launches, agents)) == cost
@@ -197,6 +199,7 @@ def test_smallest_experiment_runs_resumes_and_restarts_a_broken_run(tmp_path, ca
     last = rows[-1].split(",")
     damaged.write_text("\n".join([*rows[:-1], ",".join([last[0], "nan", *last[2:]])]) + "\n")
     measured = next(r for r in runs if r.path.resolve() == kept.parent.resolve())
+    # the pricing itself is test_core_time_prices_each_round_...; here, that the plan prints it
     ratio = xr.core_time(kept.parent) / (xr.estimate_s(measured.cfg) - xr.STARTUP_S)
     assert xr.main([*argv, "--dry-run"]) == 0
     out = capsys.readouterr().out

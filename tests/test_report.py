@@ -236,6 +236,10 @@ def test_the_header_names_the_machines_of_the_complete_runs_only(tmp_path):
     (run / "config.yaml").write_text(yaml.safe_dump(doc))
     (run / "metrics.csv").write_text("round,wall_time_s\n1,1800.0\n2,3600.0\n")
     head = "\n".join(rp.header("horizon", [run], 57))
-    assert "1 of 57 runs complete; 1:00:00 of wall time summed over them, 2:00:00 of core time" in head
+    assert "1 of 57 runs complete; 1:00:00 of wall time summed over them, 2:00:00 of core time (each " in head
+    assert "left out" not in head
+    (run / "config.yaml").write_text(yaml.safe_dump({**doc, "launches": "two"}))
+    assert "1:00:00 of wall time summed over them, 0:00:00 of core time (each round's wall time times the agent " \
+        "worker processes busy in it, 1 without a usable record left out)" in "\n".join(rp.header("horizon", [run], 57))
     assert "Machines, as each run's config.yaml recorded its start" in head and "1 run on (Xeon; " in head
     assert "Machines" not in "\n".join(rp.header("horizon", [], 57))

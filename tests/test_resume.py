@@ -147,6 +147,20 @@ def test_resume_drops_the_rounds_after_the_point_and_reruns_them(tmp_path):
     assert "iterations: 7" in (cut / "config.yaml").read_text()
     assert main(["simulate", "--resume", "--out", str(cut), "--quiet"]) == 0  # finished: nothing left
     assert len(rows(cut)) == 7
+    launches = yaml.safe_load((cut / "config.yaml").read_text())["launches"]
+    assert launches == [{"round": 0, "workers": 1}, {"round": 3, "workers": 1}]  # the finished run's resume: none
+
+
+def test_a_damaged_launch_record_is_a_one_line_error_and_an_empty_one_a_fresh_list(tmp_path, capsys):
+    run = tmp_path / "r"
+    simulate(from_dict({**SMALL, "iterations": 2, "checkpoint_every": 1}), run, progress=False)
+    doc = yaml.safe_load((run / "config.yaml").read_text())
+    (run / "config.yaml").write_text(yaml.safe_dump({**doc, "launches": "two"}))
+    assert main(["simulate", "--resume", "--out", str(run), "--iterations", "3", "--quiet"]) == 2
+    assert "launches must be a list of {round, workers}, got str" in capsys.readouterr().err
+    (run / "config.yaml").write_text(yaml.safe_dump({**doc, "launches": None}))
+    assert main(["simulate", "--resume", "--out", str(run), "--iterations", "3", "--workers", "1", "--quiet"]) == 0
+    assert yaml.safe_load((run / "config.yaml").read_text())["launches"] == [{"round": 2, "workers": 1}]
 
 
 def test_sigkill_at_any_moment_then_resume_gives_the_uninterrupted_run(tmp_path):

@@ -229,9 +229,8 @@ def test_teardown_removes_its_own_shm_files_and_nobody_elses(tmp_path, monkeypat
                 os.unlink(SHM + name)
     if "error" in killed:
         raise killed["error"]
-    assert killed["locks"] <= cleaned["owned"]
     segment = {name for lock in killed["locks"] if "port" not in lock for name in locked_by(lock)}
-    assert segment and not segment & set(os.listdir(SHM)), segment
+    assert segment and segment <= cleaned["removed"] and not segment & set(os.listdir(SHM)), segment
     assert not cleaned["removed"] & set(foreign)
 
 

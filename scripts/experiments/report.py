@@ -321,10 +321,12 @@ def machines(runs: list[Path]) -> str:
 def header(budget: str, complete: list[Path], planned: int) -> list[str]:
     """The report's first lines: how many runs, their cost, the rule, the machines."""
     walls = sum(w for r in complete if (w := xr.wall_time(r)) is not None)
-    cores = sum(c for r in complete if (c := xr.core_time(r)) is not None)
+    priced = [c for r in complete if (c := xr.core_time(r)) is not None]
+    unpriced = f", {len(complete) - len(priced)} without a usable record left out" if len(priced) < len(complete) else ""
     head = [f"# The paper beside ours: the {budget} budget", "",
             f"{len(complete)} of {planned} runs complete; {xr.clock(walls)} of wall time summed over them, "
-            f"{xr.clock(cores)} of core time (wall time times the agent worker processes of each launch). Final "
+            f"{xr.clock(sum(priced))} of core time (each round's wall time times the agent worker processes busy in "
+            f"it{unpriced}). Final "
             "reward: per seed the mean of mean_return over the last 10% of rounds, then mean ± std (ddof 1) over "
             "seeds; the paper's are over seeds 0-9. Each experiment's plots (each seed's trailing mean over 2% of "
             "the rounds, 95% t-intervals over seeds) are in its plots/ directory.", ""]

@@ -61,7 +61,7 @@ def run_ros(sim: exprun.Run, ros: Path) -> None:
         return
     if ros.exists():
         shutil.rmtree(ros)  # stopped partway: the launcher, like the simulator, starts from round 1
-    cmd = [sys.executable, "-m", "fednpg.cli", "run", "--config", str(exprun.config_file(sim)), "--record",
+    cmd = [sys.executable, "-m", "fednpg.cli", "run", "--config", str(exprun.config_file(sim.path)), "--record",
            "--out", str(ros)]
     print("$ " + " ".join(cmd), flush=True)
     if subprocess.call(cmd) != 0:

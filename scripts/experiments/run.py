@@ -61,7 +61,7 @@ import numpy as np
 import yaml
 
 from fednpg.cli import _key_value
-from fednpg.config import ALL_KEYS, RunConfig, from_dict, load_yaml
+from fednpg.config import ALL_KEYS, RunConfig, from_dict, from_saved, load_yaml
 from fednpg.diagnostics import FINAL_SHARE, final, step_diagnostics
 from fednpg.plot import plot_runs, read_metrics
 from fednpg.pool import usable_cpus
@@ -314,15 +314,18 @@ def core_time(run: Path) -> float | None:
     ``launches``; one before they were recorded), at most one per agent of the round. None if a
     wall time or a launch record is missing or damaged."""
     try:
-        cfg = read_config(run)
+        doc = load_yaml(run / "config.yaml")
+        cfg = from_saved(doc["settings"])
         walls = {0: 0.0, **{int(r["round"]): float(r["wall_time_s"]) for r in complete_rows(run / "metrics.csv")[1]}}
-        marks = [(int(x["round"]), int(x["workers"])) for x in load_yaml(run / "config.yaml").get("launches") or []]
+        marks = [(x["round"], x["workers"]) for x in doc.get("launches") or []]
     except (OSError, ConfigError, KeyError, TypeError, ValueError, AttributeError):
+        return None
+    if not all(type(v) is int for m in marks for v in m):  # not a bool, a float or a string that int() takes
         return None
     busy, total = cfg.server.selected_count(cfg.agents), 0.0
     for rnd in range(1, max(walls) + 1):  # a round ran under the last launch that started before it
         workers = next((w for start, w in reversed(marks) if start < rnd), 1)
-        if rnd not in walls or rnd - 1 not in walls or workers < 1:
+        if rnd not in walls or workers < 1:
             return None
         total += (walls[rnd] - walls[rnd - 1]) * min(workers, busy)
     return total if math.isfinite(total) and total > 0 else None
@@ -399,8 +402,9 @@ def command(run: Run, cfile: Path, workers: int = 1) -> list[str]:
     return [*head, "--resume"] if resumable(run) else [*head, "--config", str(cfile)]
 
 
-def config_file(run: Run) -> Path:
-    return run.path.parent / "configs" / f"{run.path.name}.yaml"
+def config_file(run: Path) -> Path:
+    """The settings file the runner hands the run directory ``run``: in its experiment's configs/."""
+    return run.parent / "configs" / f"{run.name}.yaml"
 
 
 def log_file(run: Path) -> Path:
@@ -482,7 +486,7 @@ def execute(todo: list[Run], jobs: int, root: Path, on_finished: Callable[[Run],
                 run = queue.pop(0)
                 if run.path.exists() and not resumable(run):
                     shutil.rmtree(run.path)  # stopped before its first resume point: start again
-                cfile, log = config_file(run), log_file(run.path)
+                cfile, log = config_file(run.path), log_file(run.path)
                 cfile.parent.mkdir(parents=True, exist_ok=True)
                 log.parent.mkdir(parents=True, exist_ok=True)
                 cfile.write_text(yaml.safe_dump(run.cfg.to_dict(), sort_keys=False))
@@ -708,7 +712,7 @@ def print_plan(chosen: list[Experiment], runs: dict[str, list[Run]], todo: list[
               f"{len(left)} left to run, est. {clock(sum(cost[r.path] for r in left))} single-core")
         if dry_run:
             for r in left:
-                print(f"    {clock(cost[r.path])}  {' '.join(command(r, config_file(r), w))}")
+                print(f"    {clock(cost[r.path])}  {' '.join(command(r, config_file(r.path), w))}")
     costs = [cost[r.path] for r in todo]
     spread = [min(w, r.cfg.server.selected_count(r.cfg.agents)) for r in todo]  # a run's agents over its workers
     print(f"total: {len(todo)} runs to run, est. {clock(sum(costs))} single-core, "
