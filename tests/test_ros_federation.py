@@ -230,7 +230,9 @@ def test_teardown_removes_its_own_shm_files_and_nobody_elses(tmp_path, monkeypat
     if "error" in killed:
         raise killed["error"]
     segment = {name for lock in killed["locks"] if "port" not in lock for name in locked_by(lock)}
-    assert segment and segment <= cleaned["removed"] and not segment & set(os.listdir(SHM)), segment
+    # gone, by our clean() or by a live participant's Fast DDS, which removes some dead ones' files
+    # (measured: of the two segments of a killed agent, one each way); the ledger is what knew them
+    assert segment and not segment & set(os.listdir(SHM)), segment
     assert not cleaned["removed"] & set(foreign)
 
 
