@@ -53,3 +53,6 @@ versions:
   mcap: 1.6.0
   ros-jazzy-rclpy: 7.1.6
   fednpg-ros: 0.1.0
+launches:
+- round: 850
+  workers: 1

@@ -53,3 +53,10 @@ versions:
   mcap: 1.6.0
   ros-jazzy-rclpy: 7.1.6
   fednpg-ros: 0.1.0
+launches:
+- round: 0
+  workers: 1
+- round: 50
+  workers: 2
+- round: 460
+  workers: 1
