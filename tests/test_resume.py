@@ -22,7 +22,7 @@ import yaml
 from fednpg.cli import main
 from fednpg.config import from_dict, versions
 from fednpg.runs import version_drift
-from fednpg.simulate import build, latest_resume_point, run_round, simulate
+from fednpg.simulate import build, latest_resume_point, point_round, run_round, simulate
 from fednpg_agent_node import state_io
 from fednpg_agent_node.state_io import StateError
 from fednpg_server_node import checkpoint
@@ -164,7 +164,7 @@ def test_a_damaged_launch_record_is_a_one_line_error_and_an_empty_one_a_fresh_li
 
 
 def test_sigkill_at_any_moment_then_resume_gives_the_uninterrupted_run(tmp_path):
-    args = ["--agents", "2", "--steps", "300", "--hidden", "16,16", "--iterations", "12", "--set", "keep_checkpoints=0",
+    args = ["--agents", "2", "--steps", "300", "--hidden", "16,16", "--iterations", "24", "--set", "keep_checkpoints=0",
             "--set", "checkpoint_every=4", "--workers", "2", "--quiet"]
     assert main(["simulate", *args, "--out", str(tmp_path / "straight")]) == 0
     run = tmp_path / "killed"
@@ -178,11 +178,12 @@ def test_sigkill_at_any_moment_then_resume_gives_the_uninterrupted_run(tmp_path)
     assert proc.poll() is None, "the run ended before it could be killed"
     os.killpg(proc.pid, signal.SIGKILL)  # the workers too
     proc.wait()
-    assert latest_resume_point(run).name == "round_000004"
+    point = point_round(latest_resume_point(run))  # 4 unless the test was slow to kill: any will do
+    assert point % 4 == 0 and 4 <= point < 24, point
     assert main(["simulate", "--resume", "--out", str(run), "--workers", "1", "--quiet"]) == 0
-    same_run(tmp_path / "straight", run, 12)
+    same_run(tmp_path / "straight", run, 24)
     launches = yaml.safe_load((run / "config.yaml").read_text())["launches"]
-    assert launches == [{"round": 0, "workers": 2}, {"round": 4, "workers": 1}]  # what run.py's rates price
+    assert launches == [{"round": 0, "workers": 2}, {"round": point, "workers": 1}]  # what run.py's rates price
 
 
 @pytest.mark.parametrize("algo,fraction", [("admm", 0.67), ("fednpg-cg", 1.0), ("fedppo", 1.0)])

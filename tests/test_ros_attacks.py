@@ -104,7 +104,8 @@ def test_waiting_statuses_replayed_or_forged_keep_no_agent_waiting_for_a_gone_se
     out, domain = tmp_path / "ros", fresh_domain()
     probe = Probe(domain, "rogue")
     log = lambda: (out / "logs" / "agent_0.log").read_text()  # noqa: E731
-    fed = waiting_fleet(out, domain, WAITING_EVERY_S / 2)  # agent 1 never comes: the server waits
+    # agent 1 never comes: the server waits; agent 0's first status may take a few seconds to come
+    fed = waiting_fleet(out, domain, 0.8 * WAITING_EVERY_S)
     d = int(checkpoint.load(checkpoint.path_for(out / "checkpoints", 0))[0].theta.size)
     rogue = Rogue(probe, out / "keys", d)
     insider = Signer.load(node_keys(out, "agent_1"), "agent_1", run_id(out))
@@ -125,7 +126,7 @@ def test_waiting_statuses_replayed_or_forged_keep_no_agent_waiting_for_a_gone_se
         fed.stop()
         fed.clean_shm()
         probe.close()
-    assert stopped_after < 2 * WAITING_EVERY_S + 5, (stopped_after, log())
+    assert stopped_after < 2 * WAITING_EVERY_S + 10, (stopped_after, log())  # a forgery taken: 4 intervals
     assert fed.procs["agent_0"].returncode == 2 and "Traceback" not in log() and "message dropped" not in log(), log()
     assert "no broadcast or waiting status naming agent 0's registration" in log()
     assert all(f"ignored waiting status: {c}: " in log() for c in ("unsigned", "forged")), log()

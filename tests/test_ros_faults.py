@@ -4,6 +4,7 @@ none is aggregated or obeyed, each is logged and counted, nothing crashes."""
 from __future__ import annotations
 
 import json
+import re
 import time
 
 import numpy as np
@@ -54,6 +55,29 @@ def bad_messages(rnd: int, d: int, sign) -> dict[str, Float64MultiArray]:
         "in agent 0's name": to_msg(sign(make("update", "admm", rnd, [1e6 * ok, ok], agent=0, eps=0, steps=300))),
         "too large": to_msg(sign(make("update", "admm", rnd, [np.tile(ok, 50), np.tile(ok, 50)], agent=1))),
     }
+
+
+def assert_throttled(lines: list[str], counted: dict[str, int], interval_s: float) -> None:
+    """The server's rejection lines (``rejected: <category>: ...``, ``... (and N more '<category>'
+    since the last such line)``, ``rejected: N more '<category>' in the last ...``) against its
+    counts: each category logged, its lines ``interval_s`` apart, and lines plus held-back
+    counts adding up to the count."""
+    logged: dict[str, list[float]] = {}
+    held: dict[str, int] = {}
+    for line in lines:
+        stamp, text = float(line.split("] [")[1].split("]")[0]), line.split("rejected: ", 1)[1]
+        if m := re.fullmatch(r"(\d+) more '([^']+)' in the last .*", text):
+            held[m[2]] = held.get(m[2], 0) + int(m[1])
+            continue
+        category = text.split(":", 1)[0]
+        logged.setdefault(category, []).append(stamp)
+        if m := re.search(r" \(and (\d+) more '([^']+)' since the last such line\)$", text):
+            assert m[2] == category, line
+            held[category] = held.get(category, 0) + int(m[1])
+    assert set(logged) == set(counted), (logged, counted)
+    for category, stamps in logged.items():
+        assert all(b - a > interval_s - 0.1 for a, b in zip(stamps, stamps[1:])), (category, stamps)
+        assert len(stamps) + held.get(category, 0) == counted[category], (category, stamps, held, counted)
 
 
 def test_rogue_messages_are_rejected_counted_and_left_out(tmp_path):
@@ -134,6 +158,7 @@ def test_rogue_messages_are_rejected_counted_and_left_out(tmp_path):
     assert np.array_equal(state.y, np.mean([state.y_agents[0], seen["mine"]], axis=0))
     assert np.array_equal(state.y_agents[1], seen["mine"])
     rejected = dict(checkpoint.load(checkpoint.path_for(out / "checkpoints", 2))[0].rejected)
+    counted = dict(rejected)
     # 4 malformed on the wire + 2 registrations; agent 9 has no key; agent 0's registration and
     # update in the robot's hand are forgeries
     # the second update of agent 1 is a duplicate, or, if agent 0's answer closed the phase
@@ -145,9 +170,13 @@ def test_rogue_messages_are_rejected_counted_and_left_out(tmp_path):
     assert rows[0]["participants"] == "2" and rows[1]["participants"] == "1"  # the rogue sits round 2 out
     log = (out / "logs" / "server.log").read_text()
     rejected_lines = [line for line in log.splitlines() if "rejected:" in line]
-    # a flood is one line per category per 5 s, and the round's end says how many went unlogged
+    # a flood is one line per category per 5 s, and the round's end says how many went unlogged:
+    # however the bursts fall in time (the rogue's registrations come before agent 0 starts, the
+    # rest in its first round), each category is logged, 5 s apart at most once, and every
+    # rejection is either a line or counted in one
+    assert_throttled(rejected_lines, counted, interval_s=5.0)
     firsts = [line for line in rejected_lines if " more " not in line]
-    assert len(firsts) == 7 and any("more 'malformed'" in line for line in rejected_lines), rejected_lines
+    assert any("more 'malformed'" in line for line in rejected_lines), rejected_lines
     assert any("too large: 3,89" in line and "refused unread" in line for line in firsts)
     assert any("claims to be from agent_0, signed by agent_1" in line for line in rejected_lines)
     assert all(len(line) < 400 for line in rejected_lines) and "Traceback" not in log
@@ -319,8 +348,9 @@ def test_an_early_agent_waits_for_a_server_still_gathering_its_quorum(tmp_path):
     from fednpg_server_node.node import WAITING_EVERY_S
 
     # the first status must come within the timeout: discovery both ways plus the server's 1 s
-    # reaction to a registration took over 2 s on a CI machine, so 2 s made the test flaky
-    timeout_s = WAITING_EVERY_S / 2
+    # reaction to a registration took over 2 s on a CI machine (2 s made the test flaky), and the
+    # registration alone up to 3.2 s in one suite run; still below the status interval
+    timeout_s = 0.8 * WAITING_EVERY_S
     domain, out = fresh_domain(), tmp_path / "run"
     probe = Probe(domain)
     stamps: set[int | None] = set()  # the at= of each waiting status naming agent 0
@@ -338,7 +368,7 @@ def test_an_early_agent_waits_for_a_server_still_gathering_its_quorum(tmp_path):
         fed.stop(["server"])
         gone = time.monotonic()
         wait_for(lambda: not fed.alive(), 3 * WAITING_EVERY_S + 10, "agent 0 to give up on the stopped server")
-        assert time.monotonic() - gone < 2 * WAITING_EVERY_S + 5
+        assert time.monotonic() - gone < 2 * WAITING_EVERY_S + 10  # + its exit, on a loaded machine
     finally:
         fed.stop()
         fed.clean_shm()

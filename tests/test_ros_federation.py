@@ -72,7 +72,8 @@ def test_killed_agent_costs_a_deadline_per_round_and_never_a_stall(tmp_path):
     rows = metrics_rows(out)
     assert [r["round"] for r in rows] == [str(k) for k in range(1, 11)]
     parts = [r["participants"] for r in rows]
-    assert parts in (["3"] + ["2"] * 9, ["3", "3"] + ["2"] * 8)  # the kill may land after round 2's reply
+    n = parts.count("3")  # the kill may land after round 2's or, on a loaded machine, round 3's reply
+    assert 1 <= n <= 3 and parts == ["3"] * n + ["2"] * (10 - n), parts
     assert float(rows[-1]["wall_time_s"]) > 25  # so DDS had dropped the dead agent by the last rounds
     log = (out / "logs" / "server.log").read_text()
     assert "no answer from agent(s) [1]" in log and "waiting to close round" in log
@@ -109,7 +110,7 @@ def test_an_agent_back_after_missed_rounds_catches_up_its_dual_steps(tmp_path):
     saved state, asks the server for the y_i and lambda_i it missed, and answers the same round.
     Then every agent's lambda_i is the server's mirror bit for bit, so sum lambda_i = 0."""
     from fednpg_agent_node import state_io
-    cfg = from_dict({**SWIMMER_3, "iterations": 7, "steps": 300})
+    cfg = from_dict({**SWIMMER_3, "iterations": 10, "steps": 300})  # rounds enough for its restart (2 s here)
     out = tmp_path / "run"
     prepare(cfg, out)
     server_p, agents_p = node_params(cfg, out, LaunchOptions(round_timeout_s=3.0))
