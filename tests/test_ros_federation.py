@@ -193,7 +193,7 @@ def test_teardown_removes_its_own_shm_files_and_nobody_elses(tmp_path, monkeypat
 
     def spy(ledger: ShmLedger) -> list[str]:
         removed = clean(ledger)
-        cleaned.update(removed=set(removed), owned=set(ledger.locks))
+        cleaned.update(removed=set(removed))
         return removed
 
     def watch_spy(ledger: ShmLedger, proc: subprocess.Popen) -> None:
