@@ -5,6 +5,7 @@ import importlib.util
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
@@ -37,6 +38,20 @@ def test_a_claim_the_budget_runs_on_one_seed_says_so_and_shows_the_difference():
     text = rp.above(F((526.7,), planned=1), F((436.8,), planned=1))
     assert text.startswith("no verdict, the budget runs one seed here") and text.endswith("difference +89.9")
     assert "2 seeds a side are needed" in rp.above(F((526.7,)), F((436.8,)))
+
+
+def test_faster_counts_rounds_to_90_percent_of_the_lower_final_and_says_which_seeds_never_got_there():
+    ramp = lambda at: np.minimum(np.arange(1.0, 201.0) / at, 1.0) * 100  # noqa: E731  (reaches 90 at 0.9 * at)
+    quick, slow = (F((100.0, 100.0, 100.0)), [ramp(20), ramp(30), ramp(40)]), (F((80.0, 80.0)), [ramp(150), ramp(160)])
+    text = rp.faster(quick, slow)  # the level: 90% of the lower final, 80
+    assert text.startswith("yes (") and "rounds to 72.0" in text and "22.0 ± 7.0 (3 seeds) against 112.0 ± 5.7 (2 seeds)" in text
+    assert rp.faster(slow, quick).startswith("no (")
+    # a seed that never reaches the level counts at its last round, and is named
+    never = (F((100.0, 100.0)), [ramp(150), np.full(200, 50.0)])
+    assert "1 seed never reached it, counted at the last round" in rp.faster(quick, never)
+    assert rp.rounds_to(np.array([np.nan, 95.0]), 90.0) == (2, True)  # no episode ended yet: not reached
+    assert rp.faster((F((100.0,)), [ramp(20)]), slow).startswith("no verdict")
+    assert rp.faster((F((-5.0, -6.0)), [ramp(20)] * 2), slow).startswith("no verdict, a final reward is not positive")
 
 
 def test_within_spread_is_one_std_of_fednpg():
@@ -121,7 +136,7 @@ def test_the_tanh_output_gets_its_own_columns_and_verdicts_only_where_it_is_run(
     lines = rp.verdicts({"table2_swimmer": table, "table2_hopper": hopper, **{name: fig for name in rp.FIG3},
                          rp.SELECTION: select})
     tanh = [ln for ln in lines if "Tanh output" in ln]
-    assert len(tanh) == 5 and all(ln.startswith("- Hopper, Tanh output") or ln.startswith("- Target, Hopper, Tanh")
+    assert len(tanh) == 7 and all(ln.startswith("- Hopper, Tanh output") or ln.startswith("- Target, Hopper, Tanh")
                                   for ln in tanh)
     assert any(ln == "- Target, Hopper, Tanh output, N = 8 FedNPG-ADMM >= the paper's: 2609 ± 1 (2 seeds) against "
                "2719: short by 110.0 (4.0%)" for ln in tanh)

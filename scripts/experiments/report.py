@@ -21,6 +21,10 @@ stated rule, not the reader's eye. The rules:
 - *N = 8 above N = 1*, *NPG above FedPPO*: Welch's 95% interval of the difference of the
   means lies above 0 (``yes``); a higher mean whose interval holds 0 is ``higher, not
   significant``.
+- *N = 8 faster than N = 1* (the claim's other half): per seed, the first round at which the
+  reward plots' trailing mean reaches REACH_SHARE of the lower of the two configurations' mean
+  final rewards (a seed that never does counts as its last round, and the verdict says so);
+  then Welch's interval, as above, on N = 1's rounds minus N = 8's.
 - *Selection drop < 6%*: 1 - mean(fraction) / mean(100%), on the means over seeds (no verdict
   when mean(100%) is not positive).
 - Targets: our N = 8 ADMM against the paper's Table 2 mean.
@@ -45,11 +49,12 @@ import run as xr  # noqa: E402  (the runner next to this script: the plan and th
 
 from fednpg.config import load_yaml  # noqa: E402
 from fednpg.runs import NUMERIC_DEPENDENCIES  # noqa: E402
-from fednpg.plot import t975  # noqa: E402
+from fednpg.plot import read_metrics, smooth, smoothing_window, t975  # noqa: E402
 from msgs_adapter.checks import ConfigError  # noqa: E402
 
 BEGIN, END = "<!-- report.py: begin -->", "<!-- report.py: end -->"
 SELECTION_LIMIT = 0.06  # the paper's "less than 6%"
+REACH_SHARE = 0.9  # "faster": rounds to 90% of the lower final reward, where both curves still climb
 TABLE2 = ("table2_swimmer", "table2_hopper")
 FIG3 = ("fig3_swimmer", "fig3_humanoid")
 SELECTION = "selection_swimmer"
@@ -100,15 +105,15 @@ def too_few(a: Finals, b: Finals) -> str:
     return f"no verdict, 2 seeds a side are needed: {a} against {b}"
 
 
-def above(a: Finals, b: Finals) -> str:
-    """Verdict on 'a above b'."""
+def above(a: Finals, b: Finals, more: str = "higher") -> str:
+    """Verdict on 'a above b'; ``more`` names a higher mean whose interval holds 0."""
     if a.n < 2 or b.n < 2:
         return too_few(a, b)
     diff, half = welch(a, b)
     span = f"difference {diff:+.1f}, 95% interval [{diff - half:+.1f}, {diff + half:+.1f}]"
     if diff - half > 0:
         return f"yes ({span})"
-    return f"higher, not significant ({span})" if diff > 0 else f"no ({span})"
+    return f"{more}, not significant ({span})" if diff > 0 else f"no ({span})"
 
 
 def within_spread(admm: Finals, fednpg: Finals) -> str:
@@ -118,6 +123,28 @@ def within_spread(admm: Finals, fednpg: Finals) -> str:
     gap = admm.mean - fednpg.mean
     verdict = "yes" if abs(gap) <= fednpg.std else ("no, above" if gap > 0 else "no, below")
     return f"{verdict} (ADMM - FedNPG = {gap:+.1f}; FedNPG's std {fednpg.std:.1f})"
+
+
+def rounds_to(curve: np.ndarray, level: float) -> tuple[int, bool]:
+    """The first round whose value reaches ``level``, and whether one did (else the last round)."""
+    hits = np.flatnonzero(curve >= level)  # NaN (no episode ended yet) never reaches it
+    return (int(hits[0]) + 1, True) if hits.size else (len(curve), False)
+
+
+def faster(fast: tuple[Finals, list[np.ndarray]], slow: tuple[Finals, list[np.ndarray]]) -> str:
+    """Verdict on 'the first (finals, curves) gets there in fewer rounds than the second'."""
+    (f_fin, f_curves), (s_fin, s_curves) = fast, slow
+    if min(f_fin.n, s_fin.n, len(f_curves), len(s_curves)) < 2:
+        return too_few(f_fin, s_fin)
+    level = REACH_SHARE * min(f_fin.mean, s_fin.mean)
+    if level <= 0:
+        return f"no verdict, a final reward is not positive: {f_fin} against {s_fin}"
+    f_hit, s_hit = ([rounds_to(c, level) for c in curves] for curves in (f_curves, s_curves))
+    f_rounds, s_rounds = (Finals(tuple(float(r) for r, _ in hit)) for hit in (f_hit, s_hit))
+    missed = sum(not ok for _, ok in f_hit + s_hit)
+    note = f"; {missed} seed{'s' * (missed > 1)} never reached it, counted at the last round" if missed else ""
+    return (f"{above(s_rounds, f_rounds, 'fewer rounds')}, in rounds to {level:.1f} ({REACH_SHARE:.0%} of the "
+            f"lower final): {f_rounds} against {s_rounds}{note}")
 
 
 def selection_drop(part: Finals, full: Finals) -> str:
@@ -164,6 +191,12 @@ class Experiment:
         c = self.config(**point)
         return Finals(tuple(f for f in c["final_reward_per_seed"] if f is not None), c["seeds_planned"]) \
             if c else Finals(())
+
+    def curves(self, **point: Any) -> list[np.ndarray]:
+        """Each complete seed's rewards as the plots draw them (trailing mean over 2% of the rounds)."""
+        c = self.config(**point)
+        metrics = [read_metrics(Path(r)) for r in c["runs"]] if c else []
+        return [smooth(m["mean_return"], smoothing_window(len(m["round"]))) for m in metrics]
 
     def paper(self, **point: Any) -> str:
         c = self.config(**point)
@@ -281,6 +314,9 @@ def verdicts(exps: dict[str, Experiment]) -> list[str]:
                     lines.append(f"- {env}{label}, {ALGO_NAMES[algo]}, N = 8 above N = 1: "
                                  + above(exp.finals(agents=8, algo=algo, **out),
                                          exp.finals(agents=1, algo=algo, **out)))
+                    lines.append(f"- {env}{label}, {ALGO_NAMES[algo]}, N = 8 faster than N = 1: "
+                                 + faster(*((exp.finals(agents=n, algo=algo, **out), exp.curves(agents=n, algo=algo, **out))
+                                            for n in (8, 1))))
     for f in (0.75, 0.5):
         lines.append(f"- Selection at {f:.0%}, drop < 6%: "
                      + selection_drop(exps[SELECTION].finals(fraction=f), exps[SELECTION].finals(fraction=1.0)))
