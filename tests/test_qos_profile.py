@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import json
 import os
-import random
 import subprocess
 import sys
 import xml.etree.ElementTree as ET
@@ -11,7 +10,9 @@ from pathlib import Path
 
 import pytest
 
-DOMAIN_ID = random.randint(100, 200)
+from rosutil import fresh_domain  # noqa: E402,I001  (the session's registry: no other test takes this id)
+
+DOMAIN_ID = fresh_domain()
 os.environ["ROS_DOMAIN_ID"] = str(DOMAIN_ID)
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 

@@ -8,13 +8,14 @@ from __future__ import annotations
 
 import array
 import os
-import random
 import time
 
 import numpy as np
 import pytest
 
-os.environ["ROS_DOMAIN_ID"] = str(random.randint(100, 200))
+from rosutil import fresh_domain  # noqa: E402,I001  (the session's registry: no other test takes this id)
+
+os.environ["ROS_DOMAIN_ID"] = str(fresh_domain())
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 
 from rclpy.serialization import serialize_message  # noqa: E402
