@@ -93,6 +93,12 @@ def smooth(x: np.ndarray, window: int = 20) -> np.ndarray:
         return (c[hi] - c[lo]) / (k[hi] - k[lo])
 
 
+def reward_curve(metrics: dict[str, np.ndarray], window: int = 20) -> np.ndarray:
+    """A run's rewards as the reward plots draw them: the last return carried over rounds
+    without a finished episode, then the trailing mean over ``window`` rounds."""
+    return smooth(_filled(metrics["mean_return"]), window)
+
+
 def smoothing_window(rounds: int) -> int:
     """2% of a run's rounds (20 of 1,000): one batch's return is noisy enough that a band of
     per-round values over two or three seeds hides the curves; a short run is left as it is."""
@@ -113,7 +119,7 @@ def plot_runs(runs: list[Path], out: Path | None = None) -> list[Path]:
     for label, members in groups.items():
         metrics = [read[r] for r in members]
         rounds = metrics[0]["round"]
-        mean, lo, hi = band([smooth(_filled(m["mean_return"]), window) for m in metrics])
+        mean, lo, hi = band([reward_curve(m, window) for m in metrics])
         x = rounds[:len(mean)]
         line, = ax_r.plot(x, mean, label=f"{label} ({len(members)} seed{'s' * (len(members) > 1)})")
         ax_r.fill_between(x, lo, hi, color=line.get_color(), alpha=0.2)

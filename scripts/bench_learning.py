@@ -38,7 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from fednpg.diagnostics import final, step_diagnostics
-from fednpg.plot import _filled, band, read_metrics, smooth
+from fednpg.plot import band, read_metrics, reward_curve
 from fednpg.simulate import latest_resume_point
 from fednpg_agent_node.config import task_defaults
 
@@ -184,7 +184,7 @@ def plot(out: Path, tasks: list[str], learners: list[str], seeds: list[int], tim
             if not runs:
                 continue
             ms = metrics(runs, timesteps)
-            mean, lo, hi = band([smooth(_filled(m["mean_return"])) for m in ms])
+            mean, lo, hi = band([reward_curve(m) for m in ms])
             x = ms[0]["env_steps"][:len(mean)]
             line, = axes[0].plot(x, mean, label=f"{learner} ({len(runs)} seeds)")
             axes[0].fill_between(x, lo, hi, color=line.get_color(), alpha=0.2)

@@ -40,18 +40,64 @@ def test_a_claim_the_budget_runs_on_one_seed_says_so_and_shows_the_difference():
     assert "2 seeds a side are needed" in rp.above(F((526.7,)), F((436.8,)))
 
 
-def test_faster_counts_rounds_to_90_percent_of_the_lower_final_and_says_which_seeds_never_got_there():
-    ramp = lambda at: np.minimum(np.arange(1.0, 201.0) / at, 1.0) * 100  # noqa: E731  (reaches 90 at 0.9 * at)
-    quick, slow = (F((100.0, 100.0, 100.0)), [ramp(20), ramp(30), ramp(40)]), (F((80.0, 80.0)), [ramp(150), ramp(160)])
-    text = rp.faster(quick, slow)  # the level: 90% of the lower final, 80
-    assert text.startswith("yes (") and "rounds to 72.0" in text and "22.0 ± 7.0 (3 seeds) against 112.0 ± 5.7 (2 seeds)" in text
-    assert rp.faster(slow, quick).startswith("no (")
-    # a seed that never reaches the level counts at its last round, and is named
-    never = (F((100.0, 100.0)), [ramp(150), np.full(200, 50.0)])
-    assert "1 seed never reached it, counted at the last round" in rp.faster(quick, never)
+def _step(at: int, height: float = 100.0, rounds: int = 200) -> np.ndarray:
+    """A reward curve at 0 before round ``at`` (1-based) and at ``height`` from it on."""
+    return np.where(np.arange(1, rounds + 1) >= at, height, 0.0)
+
+
+NAMES = ("N = 8", "N = 1")
+
+
+def test_faster_counts_rounds_to_90_percent_of_the_lower_final():
+    quick = (F((100.0, 100.0, 100.0)), [_step(20), _step(30), _step(40)])
+    slow = (F((80.0, 80.0)), [_step(150, height=72.0), _step(160)])  # the level, 90% of 80: reached exactly
+    text = rp.faster(quick, slow, NAMES)
+    assert text.startswith("yes (N = 1 - N = 8 rounds: +125.0, 95% interval [")
+    assert text.endswith("rounds to a reward of 72.0 (90% of the lower mean final): "
+                         "N = 8 30.0 ± 10.0 (3 seeds), N = 1 155.0 ± 7.1 (2 seeds)")
+    assert rp.faster(slow, quick, NAMES).startswith("no (")
+
+
+def test_a_seed_that_never_gets_there_counts_at_its_last_round_and_its_side_is_named():
+    assert rp.rounds_to(np.full(200, 50.0), 72.0) == (200, False)
     assert rp.rounds_to(np.array([np.nan, 95.0]), 90.0) == (2, True)  # no episode ended yet: not reached
-    assert rp.faster((F((100.0,)), [ramp(20)]), slow).startswith("no verdict")
-    assert rp.faster((F((-5.0, -6.0)), [ramp(20)] * 2), slow).startswith("no verdict, a final reward is not positive")
+    never = (F((100.0, 100.0)), [_step(20), np.full(200, 50.0)])
+    text = rp.faster(never, (F((80.0, 80.0)), [_step(150), _step(160)]), NAMES)
+    assert text.startswith("fewer rounds, not significant (N = 1 - N = 8 rounds: +45.0")
+    assert text.endswith("N = 8 110.0 ± 127.3 (2 seeds), N = 1 155.0 ± 7.1 (2 seeds); "
+                         "N = 8: 1 of 2 seeds never reached it, counted at the last round")
+
+
+def test_faster_needs_two_seeds_a_side_and_a_positive_reward():
+    slow = (F((80.0, 80.0)), [_step(150), _step(160)])
+    assert rp.faster((F((100.0,)), [_step(20)]), slow, NAMES).startswith("no verdict, 2 seeds a side")
+    assert rp.faster((F((-5.0, -6.0)), [_step(20)] * 2), slow, NAMES).startswith(
+        "no verdict, a final reward is not positive")
+
+
+def test_the_faster_verdict_reads_each_runs_metrics_and_puts_n8_first(tmp_path):
+    def runs(*curves: np.ndarray) -> list[str]:
+        out = []
+        for curve in curves:
+            run = tmp_path / f"run{len(list(tmp_path.iterdir()))}"
+            run.mkdir()
+            rows = "".join(f"{r},{v}\n" for r, v in enumerate(curve, 1))
+            (run / "metrics.csv").write_text("round,mean_return\n" + rows)
+            out.append(str(run))
+        return out
+    # 49 rounds: the plots' window is one round, so the step's own round is the answer
+    table = rp.Experiment({"configs": [
+        {**_config({"agents": 8, "algo": "admm"}, [100.0, 100.0]), "runs": runs(_step(5, rounds=49), _step(7, rounds=49))},
+        {**_config({"agents": 1, "algo": "admm"}, [100.0, 100.0]), "runs": runs(_step(30, rounds=49), _step(32, rounds=49))},
+        *(_config({"agents": n, "algo": "fednpg-cg"}, []) for n in (1, 8))]})
+    fig = rp.Experiment({"configs": [_config({"algo": a}, []) for a in ("admm", "fednpg-cg", "fedppo")]})
+    select = rp.Experiment({"configs": [_config({"fraction": f}, []) for f in (1.0, 0.75, 0.5)]})
+    hopper = rp.Experiment({"configs": [_config({"agents": n, "algo": a}, []) for n in (1, 8) for a in ("admm", "fednpg-cg")]})
+    lines = rp.verdicts({"table2_swimmer": table, "table2_hopper": hopper, **{name: fig for name in rp.FIG3},
+                         rp.SELECTION: select})
+    line = next(ln for ln in lines if ln.startswith("- Swimmer, FedNPG-ADMM, N = 8 faster than N = 1: "))
+    assert line.split(": ", 1)[1].startswith("yes (N = 1 - N = 8 rounds: +25.0")
+    assert line.endswith("N = 8 6.0 ± 1.4 (2 seeds), N = 1 31.0 ± 1.4 (2 seeds)")
 
 
 def test_within_spread_is_one_std_of_fednpg():

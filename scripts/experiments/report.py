@@ -49,7 +49,7 @@ import run as xr  # noqa: E402  (the runner next to this script: the plan and th
 
 from fednpg.config import load_yaml  # noqa: E402
 from fednpg.runs import NUMERIC_DEPENDENCIES  # noqa: E402
-from fednpg.plot import read_metrics, smooth, smoothing_window, t975  # noqa: E402
+from fednpg.plot import read_metrics, reward_curve, smoothing_window, t975  # noqa: E402
 from msgs_adapter.checks import ConfigError  # noqa: E402
 
 BEGIN, END = "<!-- report.py: begin -->", "<!-- report.py: end -->"
@@ -131,20 +131,24 @@ def rounds_to(curve: np.ndarray, level: float) -> tuple[int, bool]:
     return (int(hits[0]) + 1, True) if hits.size else (len(curve), False)
 
 
-def faster(fast: tuple[Finals, list[np.ndarray]], slow: tuple[Finals, list[np.ndarray]]) -> str:
-    """Verdict on 'the first (finals, curves) gets there in fewer rounds than the second'."""
+def faster(fast: tuple[Finals, list[np.ndarray]], slow: tuple[Finals, list[np.ndarray]],
+           names: tuple[str, str]) -> str:
+    """Verdict on 'the first (finals, curves), named names[0], gets there in fewer rounds than the second'."""
     (f_fin, f_curves), (s_fin, s_curves) = fast, slow
-    if min(f_fin.n, s_fin.n, len(f_curves), len(s_curves)) < 2:
+    if f_fin.n < 2 or s_fin.n < 2:
         return too_few(f_fin, s_fin)
+    if min(len(f_curves), len(s_curves)) < 2:
+        return "no verdict, the runs' reward curves are missing"
     level = REACH_SHARE * min(f_fin.mean, s_fin.mean)
     if level <= 0:
         return f"no verdict, a final reward is not positive: {f_fin} against {s_fin}"
-    f_hit, s_hit = ([rounds_to(c, level) for c in curves] for curves in (f_curves, s_curves))
-    f_rounds, s_rounds = (Finals(tuple(float(r) for r, _ in hit)) for hit in (f_hit, s_hit))
-    missed = sum(not ok for _, ok in f_hit + s_hit)
-    note = f"; {missed} seed{'s' * (missed > 1)} never reached it, counted at the last round" if missed else ""
-    return (f"{above(s_rounds, f_rounds, 'fewer rounds')}, in rounds to {level:.1f} ({REACH_SHARE:.0%} of the "
-            f"lower final): {f_rounds} against {s_rounds}{note}")
+    hits = [[rounds_to(c, level) for c in curves] for curves in (f_curves, s_curves)]
+    f_rounds, s_rounds = (Finals(tuple(float(r) for r, _ in hit)) for hit in hits)
+    missed = [f"{name}: {n} of {len(hit)} seeds never reached it, counted at the last round"
+              for name, hit in zip(names, hits) if (n := sum(not ok for _, ok in hit))]
+    verdict = above(s_rounds, f_rounds, "fewer rounds").replace("(difference", f"({names[1]} - {names[0]} rounds:", 1)
+    return (f"{verdict}; rounds to a reward of {level:.1f} ({REACH_SHARE:.0%} of the lower mean final): "
+            f"{names[0]} {f_rounds}, {names[1]} {s_rounds}" + "".join(f"; {m}" for m in missed))
 
 
 def selection_drop(part: Finals, full: Finals) -> str:
@@ -193,10 +197,11 @@ class Experiment:
             if c else Finals(())
 
     def curves(self, **point: Any) -> list[np.ndarray]:
-        """Each complete seed's rewards as the plots draw them (trailing mean over 2% of the rounds)."""
+        """Each complete seed's rewards as its experiment's reward plot draws them."""
         c = self.config(**point)
         metrics = [read_metrics(Path(r)) for r in c["runs"]] if c else []
-        return [smooth(m["mean_return"], smoothing_window(len(m["round"]))) for m in metrics]
+        window = smoothing_window(max((len(m["round"]) for m in metrics), default=0))
+        return [reward_curve(m, window) for m in metrics]
 
     def paper(self, **point: Any) -> str:
         c = self.config(**point)
@@ -316,7 +321,7 @@ def verdicts(exps: dict[str, Experiment]) -> list[str]:
                                          exp.finals(agents=1, algo=algo, **out)))
                     lines.append(f"- {env}{label}, {ALGO_NAMES[algo]}, N = 8 faster than N = 1: "
                                  + faster(*((exp.finals(agents=n, algo=algo, **out), exp.curves(agents=n, algo=algo, **out))
-                                            for n in (8, 1))))
+                                            for n in (8, 1)), names=("N = 8", "N = 1")))
     for f in (0.75, 0.5):
         lines.append(f"- Selection at {f:.0%}, drop < 6%: "
                      + selection_drop(exps[SELECTION].finals(fraction=f), exps[SELECTION].finals(fraction=1.0)))
