@@ -22,7 +22,8 @@ horizon budget (tracked by git, see stage_results.py), else ``runs/experiments``
   rounds only), two at a time by default: on a 2-core machine one run per core, each with one
   torch/BLAS thread. The plan also prints how far the complete runs' measured core times (wall
   time times agent workers, as config.yaml's ``launches`` records them) were from the model,
-  per task and algorithm, and the time left at those rates.
+  per task and algorithm, and the time left at those rates (a task and algorithm with no complete
+  run yet also at the lowest and highest rate measured).
 - When the last run of an experiment ends, its plots (``fednpg.plot.plot_runs``) and
   ``summary.md`` / ``summary.json`` are written: per configuration, the final reward (per seed
   the mean of ``mean_return`` over the last 10% of rounds, then mean +- std over seeds) beside
@@ -718,16 +719,35 @@ def print_plan(chosen: list[Experiment], runs: dict[str, list[Run]], todo: list[
     print(f"total: {len(todo)} runs to run, est. {clock(sum(costs))} single-core, "
           f"{clock(makespan_s([c / k for c, k in zip(costs, spread)], jobs))} wall at --jobs {jobs}", flush=True)
     rates, unusable = measured_rates(unique_runs(runs, [e.name for e in chosen]))
-    if rates and todo:
-        scaled = [c * rates.get(cost_group(r.cfg), (1.0, 0))[0] for r, c in zip(todo, costs)]
-        unmeasured = sum(c for r, c in zip(todo, costs) if cost_group(r.cfg) not in rates) / sum(costs)
-        print("measured, complete runs' core time against the model: " + ", ".join(
-            f"{g} {ratio:.2f}x ({n} run{'s' if n > 1 else ''})" for g, (ratio, n) in sorted(rates.items()))
-            + (f"; {unusable} complete run(s) without a usable wall_time_s or launches left out" if unusable else ""))
-        wall = makespan_s([c / k for c, k in zip(scaled, spread)], jobs)
-        print(f"  at those rates: {clock(sum(scaled))} single-core, {clock(wall)} wall at "
-              f"--jobs {jobs}; {unmeasured:.0%} of the estimate is of groups with no complete run (the model's "
-              f"kept)", flush=True)
+    for line in at_measured_rates(todo, costs, spread, rates, unusable, jobs):
+        print(line, flush=True)
+
+
+def at_measured_rates(todo: list[Run], costs: list[float], spread: list[int],
+                      rates: dict[str, tuple[float, int]], unusable: int, jobs: int) -> list[str]:
+    """The plan's time left at the complete runs' measured rates. A group with no complete run
+    keeps the model, which every measured group has exceeded so far, so that figure is bounded
+    again with those groups at the lowest and the highest measured rate."""
+    if not rates or not todo:
+        return []
+
+    def wall(scale: Callable[[Run], float]) -> float:
+        return makespan_s([c * scale(r) / k for r, c, k in zip(todo, costs, spread)], jobs)
+    ratio = {g: x for g, (x, _) in rates.items()}
+    scaled = sum(c * ratio.get(cost_group(r.cfg), 1.0) for r, c in zip(todo, costs))
+    unmeasured = sum(c for r, c in zip(todo, costs) if cost_group(r.cfg) not in ratio) / sum(costs)
+    lines = ["measured, complete runs' core time against the model: " + ", ".join(
+        f"{g} {x:.2f}x ({n} run{'s' if n > 1 else ''})" for g, (x, n) in sorted(rates.items()))
+        + (f"; {unusable} complete run(s) without a usable wall_time_s or launches left out" if unusable else ""),
+        f"  at those rates: {clock(scaled)} single-core, {clock(wall(lambda r: ratio.get(cost_group(r.cfg), 1.0)))} "
+        f"wall at --jobs {jobs}; {unmeasured:.0%} of the estimate is of groups with no complete run (the model's "
+        "kept)"]
+    if unmeasured > 0:
+        low, high = min(ratio.values()), max(ratio.values())
+        lo, hi = (wall(lambda r, b=bound: ratio.get(cost_group(r.cfg), b)) for bound in (low, high))
+        lines.append(f"  with those groups at the measured groups' {low:.2f}x-{high:.2f}x: "
+                     f"{clock(lo)}-{clock(hi)} wall at --jobs {jobs}")
+    return lines
 
 
 def main(argv: list[str] | None = None) -> int:
