@@ -56,3 +56,5 @@ versions:
 launches:
 - round: 0
   workers: 1
+- round: 430
+  workers: 1
