@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from rosutil import fresh_domain  # noqa: E402,I001  (the session's registry: no other test takes this id)
+from rosutil import fresh_domain  # noqa: I001  (the session's registry: no other test takes this id)
 
 DOMAIN_ID = fresh_domain()
 os.environ["ROS_DOMAIN_ID"] = str(DOMAIN_ID)

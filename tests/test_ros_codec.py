@@ -13,7 +13,7 @@ import time
 import numpy as np
 import pytest
 
-from rosutil import fresh_domain  # noqa: E402,I001  (the session's registry: no other test takes this id)
+from rosutil import fresh_domain  # noqa: I001  (the session's registry: no other test takes this id)
 
 os.environ["ROS_DOMAIN_ID"] = str(fresh_domain())
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"

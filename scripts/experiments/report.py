@@ -105,12 +105,12 @@ def too_few(a: Finals, b: Finals) -> str:
     return f"no verdict, 2 seeds a side are needed: {a} against {b}"
 
 
-def above(a: Finals, b: Finals, more: str = "higher") -> str:
-    """Verdict on 'a above b'; ``more`` names a higher mean whose interval holds 0."""
+def above(a: Finals, b: Finals, more: str = "higher", what: str = "difference") -> str:
+    """Verdict on 'a above b'; ``more`` names a higher mean whose interval holds 0, ``what`` the difference."""
     if a.n < 2 or b.n < 2:
         return too_few(a, b)
     diff, half = welch(a, b)
-    span = f"difference {diff:+.1f}, 95% interval [{diff - half:+.1f}, {diff + half:+.1f}]"
+    span = f"{what} {diff:+.1f}, 95% interval [{diff - half:+.1f}, {diff + half:+.1f}]"
     if diff - half > 0:
         return f"yes ({span})"
     return f"{more}, not significant ({span})" if diff > 0 else f"no ({span})"
@@ -146,7 +146,7 @@ def faster(fast: tuple[Finals, list[np.ndarray]], slow: tuple[Finals, list[np.nd
     f_rounds, s_rounds = (Finals(tuple(float(r) for r, _ in hit)) for hit in hits)
     missed = [f"{name}: {n} of {len(hit)} seeds never reached it, counted at the last round"
               for name, hit in zip(names, hits) if (n := sum(not ok for _, ok in hit))]
-    verdict = above(s_rounds, f_rounds, "fewer rounds").replace("(difference", f"({names[1]} - {names[0]} rounds:", 1)
+    verdict = above(s_rounds, f_rounds, "fewer rounds", f"{names[1]} - {names[0]} rounds:")
     return (f"{verdict}; rounds to a reward of {level:.1f} ({REACH_SHARE:.0%} of the lower mean final): "
             f"{names[0]} {f_rounds}, {names[1]} {s_rounds}" + "".join(f"; {m}" for m in missed))
 

@@ -730,23 +730,22 @@ def at_measured_rates(todo: list[Run], costs: list[float], spread: list[int],
     again with those groups at the lowest and the highest measured rate."""
     if not rates or not todo:
         return []
-
-    def wall(scale: Callable[[Run], float]) -> float:
-        return makespan_s([c * scale(r) / k for r, c, k in zip(todo, costs, spread)], jobs)
     ratio = {g: x for g, (x, _) in rates.items()}
-    scaled = sum(c * ratio.get(cost_group(r.cfg), 1.0) for r, c in zip(todo, costs))
-    unmeasured = sum(c for r, c in zip(todo, costs) if cost_group(r.cfg) not in ratio) / sum(costs)
+    groups = [cost_group(r.cfg) for r in todo]
+
+    def wall(unmeasured_at: float) -> float:
+        return makespan_s([c * ratio.get(g, unmeasured_at) / k for g, c, k in zip(groups, costs, spread)], jobs)
+    scaled = sum(c * ratio.get(g, 1.0) for g, c in zip(groups, costs))
+    unmeasured = sum(c for g, c in zip(groups, costs) if g not in ratio) / sum(costs)
     lines = ["measured, complete runs' core time against the model: " + ", ".join(
         f"{g} {x:.2f}x ({n} run{'s' if n > 1 else ''})" for g, (x, n) in sorted(rates.items()))
         + (f"; {unusable} complete run(s) without a usable wall_time_s or launches left out" if unusable else ""),
-        f"  at those rates: {clock(scaled)} single-core, {clock(wall(lambda r: ratio.get(cost_group(r.cfg), 1.0)))} "
-        f"wall at --jobs {jobs}; {unmeasured:.0%} of the estimate is of groups with no complete run (the model's "
-        "kept)"]
+        f"  at those rates: {clock(scaled)} single-core, {clock(wall(1.0))} wall at --jobs {jobs}; "
+        f"{unmeasured:.0%} of the estimate is of groups with no complete run (the model's kept)"]
     if unmeasured > 0:
         low, high = min(ratio.values()), max(ratio.values())
-        lo, hi = (wall(lambda r, b=bound: ratio.get(cost_group(r.cfg), b)) for bound in (low, high))
         lines.append(f"  with those groups at the measured groups' {low:.2f}x-{high:.2f}x: "
-                     f"{clock(lo)}-{clock(hi)} wall at --jobs {jobs}")
+                     f"{clock(wall(low))}-{clock(wall(high))} wall at --jobs {jobs}")
     return lines
 
 
