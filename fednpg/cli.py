@@ -101,6 +101,7 @@ def resumed(args: argparse.Namespace) -> RunConfig:
 def cmd_simulate(args: argparse.Namespace) -> int:
     from .pool import worker_count
     from .simulate import simulate
+    from .stopping import stop_on_signals
     from fednpg_server_node.live import live_view
     cfg = resumed(args) if args.resume else resolve(args)
     live = live_view(args.live, args.live_host)
@@ -108,8 +109,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         print(f"live view on {live.url}: in Foxglove, open connection > Foxglove WebSocket; layout in "
               f"docs/foxglove_layout.json", flush=True)
     try:
-        results = simulate(cfg, args.out, progress=not args.quiet, workers=worker_count(args.workers, cfg.agents),
-                           resume=args.resume, live=live)
+        with stop_on_signals():  # a kill closes the worker processes too; the resume points are kept either way
+            results = simulate(cfg, args.out, progress=not args.quiet,
+                               workers=worker_count(args.workers, cfg.agents), resume=args.resume, live=live)
     finally:
         if live:
             live.close()

@@ -31,7 +31,8 @@ from msgs_adapter.names import RECORDER_NODE
 from msgs_adapter.signing import SERVER, node_keys_dir, principal, provision_keys
 
 from .config import SERVER_KEYS, RunConfig
-from .runs import rounds_done, run_id, write_config
+from .runs import rounds_done, run_dir_lock, run_id, write_config
+from .stopping import stop_on_signals
 from .shm import ShmLedger
 from .simulate import checkpoint_meta
 
@@ -221,6 +222,11 @@ def run(cfg: RunConfig, out: str | Path, opts: LaunchOptions | None = None, prog
         raise ConfigError(f"--domain-id must be in 0..{MAX_DOMAIN_ID} (DDS derives UDP ports from it; "
                           f"0-101 is safe on Linux), got {opts.domain_id}")
     check_port(opts.live_port)  # here, before the nodes: the server node would fail only once started
+    with run_dir_lock(out):
+        return _launch(cfg, out, opts, progress, resume)
+
+
+def _launch(cfg: RunConfig, out: Path, opts: LaunchOptions, progress: bool, resume: bool) -> int:
     if not resume:
         prepare(cfg, out)
     env = {**ros_env(opts.domain_id), **opts.extra_env}
@@ -229,28 +235,26 @@ def run(cfg: RunConfig, out: str | Path, opts: LaunchOptions | None = None, prog
     start = rounds_done(out) if resume else 0
     bar = Progress(cfg.iterations, start=start) if progress else None
     code = 1
-    previous = _stop_on_signals()
-    try:
-        if opts.record:
-            fed.start("recorder", "msgs_adapter.recorder", args=["--out", str(recording(out, resume))])
-        fed.start_nodes(server_p, agents_p, opts.namespaces)
-        if opts.live_port:
-            print(f"fednpg run: live view on ws://{opts.live_host}:{opts.live_port} (served by the server node; "
-                  f"layout in docs/foxglove_layout.json)", file=sys.stderr)
-        code = _monitor(fed, out / "metrics.csv", bar, start)
-    except KeyboardInterrupt:
-        print("fednpg run: interrupted, stopping every node", file=sys.stderr)
-        code = 130
-    finally:
-        agents = [n for n in fed.procs if n.startswith("agent_")]
-        fed.stop(agents, grace_s=15.0)
-        fed.stop(["server"])
-        fed.stop()
-        left = fed.clean_shm()
-        if left:
-            print(f"fednpg run: removed {len(left)} Fast DDS file(s) its nodes left in /dev/shm", file=sys.stderr)
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+    with stop_on_signals():
+        try:
+            if opts.record:
+                fed.start("recorder", "msgs_adapter.recorder", args=["--out", str(recording(out, resume))])
+            fed.start_nodes(server_p, agents_p, opts.namespaces)
+            if opts.live_port:
+                print(f"fednpg run: live view on ws://{opts.live_host}:{opts.live_port} (served by the server node; "
+                      f"layout in docs/foxglove_layout.json)", file=sys.stderr)
+            code = _monitor(fed, out / "metrics.csv", bar, start)
+        except KeyboardInterrupt:
+            print("fednpg run: interrupted, stopping every node", file=sys.stderr)
+            code = 130
+        finally:
+            agents = [n for n in fed.procs if n.startswith("agent_")]
+            fed.stop(agents, grace_s=15.0)
+            fed.stop(["server"])
+            fed.stop()
+            left = fed.clean_shm()
+            if left:
+                print(f"fednpg run: removed {len(left)} Fast DDS file(s) its nodes left in /dev/shm", file=sys.stderr)
     return code
 
 
@@ -262,17 +266,6 @@ def recording(out: Path, resume: bool) -> Path:
     while (out / f"traffic_resume{k}").exists():
         k += 1
     return out / f"traffic_resume{k}"
-
-
-def _interrupt(signum: int, _frame: object) -> None:
-    raise KeyboardInterrupt(signal.Signals(signum).name)
-
-
-def _stop_on_signals() -> dict[int, object]:
-    """SIGINT and SIGTERM both tear the federation down. Explicitly: a shell starts background
-    jobs with SIGINT ignored, and a service manager stops with SIGTERM, whose default would
-    kill the launcher and orphan the nodes. Returns the handlers to restore."""
-    return {sig: signal.signal(sig, _interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
 
 
 def _monitor(fed: Federation, metrics: Path, bar: Progress | None, shown: int = 0) -> int:

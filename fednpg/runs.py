@@ -2,8 +2,10 @@
 server's (fednpg_server_node.run_log), shared by the simulator and the ROS server node."""
 from __future__ import annotations
 
+import fcntl
 import re
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import yaml
@@ -15,6 +17,21 @@ from msgs_adapter.mcap_io import log_home
 from msgs_adapter.signing import Verifier
 
 from .config import RunConfig, from_saved, load_yaml, versions
+
+
+@contextmanager
+def run_dir_lock(out: Path) -> Iterator[None]:
+    """Hold the run directory ``out`` (creating it) for this process: two simulators or launchers
+    in one directory, say a runner started twice, would interleave two runs' metrics and resume
+    points. The lock (flock on ``out/.lock``) dies with its process, SIGKILL included."""
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / ".lock", "w") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise ConfigError(f"{out} is in use by another fednpg process (it holds {out / '.lock'}): "
+                              f"wait for it to end or stop it") from None
+        yield
 
 
 def write_config(out: Path, cfg: RunConfig, extra: dict | None = None) -> None:

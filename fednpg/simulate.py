@@ -24,7 +24,7 @@ from msgs_adapter.envelope import Envelope
 
 from .config import RunConfig
 from .pool import AgentPool
-from .runs import note_launch, rounds_done, write_config
+from .runs import note_launch, rounds_done, run_dir_lock, write_config
 
 KEEP_RESUME_POINTS = 2
 
@@ -122,31 +122,36 @@ def simulate(cfg: RunConfig, out: str | Path, progress: bool = True, workers: in
     ``live``: a Foxglove view that shows each round as it closes."""
     limit_threads(1)
     out = Path(out)
-    if not resume:
-        write_config(out, cfg)
+    with run_dir_lock(out):
+        if not resume:
+            write_config(out, cfg)
+        pool, server = build(cfg, workers)
+        with pool:
+            if resume:
+                server = resume_server(cfg, out, pool, server)
+            return _rounds(cfg, out, pool, server, workers, resume, progress, live)
+
+
+def _rounds(cfg: RunConfig, out: Path, pool: AgentPool, server: FedServer, workers: int, resume: bool,
+            progress: bool, live: LiveView | None) -> list[RoundResult]:
+    """The rounds from the server's up to ``cfg.iterations``, recorded, with their resume points."""
     results: list[RoundResult] = []
-    pool, server = build(cfg, workers)
+    meta = checkpoint_meta(cfg)
+    rec = RunRecorder(out, cfg.keep_checkpoints, meta, append=resume, upto=server.state.round)
+    if server.state.round < cfg.iterations:  # after metrics.csv is cut back to the round it starts from
+        note_launch(out, server.state.round, workers)
+    bar = Progress(cfg.iterations, start=server.state.round) if progress else None
     try:
-        if resume:
-            server = resume_server(cfg, out, pool, server)
-        meta = checkpoint_meta(cfg)
-        rec = RunRecorder(out, cfg.keep_checkpoints, meta, append=resume, upto=server.state.round)
-        if server.state.round < cfg.iterations:  # after metrics.csv is cut back to the round it starts from
-            note_launch(out, server.state.round, workers)
-        bar = Progress(cfg.iterations, start=server.state.round) if progress else None
-        try:
-            while server.state.round < cfg.iterations:
-                res = run_round(pool, server)
-                row = rec.record(res, server)
-                results.append(res)
-                if res.round % cfg.checkpoint_every == 0 or res.round == cfg.iterations:
-                    save_resume_point(out, pool, server, meta)
-                if bar:
-                    bar.show(row)
-                if live:
-                    live.show(row, res, server.selected, pool.ids)
-        finally:
-            rec.close()
+        while server.state.round < cfg.iterations:
+            res = run_round(pool, server)
+            row = rec.record(res, server)
+            results.append(res)
+            if res.round % cfg.checkpoint_every == 0 or res.round == cfg.iterations:
+                save_resume_point(out, pool, server, meta)
+            if bar:
+                bar.show(row)
+            if live:
+                live.show(row, res, server.selected, pool.ids)
     finally:
-        pool.close()
+        rec.close()
     return results

@@ -9,7 +9,11 @@ from __future__ import annotations
 import importlib.util
 import json
 import math
+import os
+import signal
+import subprocess
 import sys
+import time
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -18,7 +22,7 @@ import pytest
 import yaml
 
 from fednpg.config import RunConfig, from_dict
-from fednpg.runs import write_config
+from fednpg.runs import run_dir_lock, write_config
 from fednpg_agent_node.config import PAPER_TASKS
 
 SCRIPTS = Path(__file__).resolve().parents[1] / "scripts" / "experiments"
@@ -234,6 +238,65 @@ def test_smallest_experiment_runs_resumes_and_restarts_a_broken_run(tmp_path, ca
     config.write_text(config.read_text().replace("rho: 0.1", "rho: 0.2"))
     assert xr.main(argv) == 2
     assert "holds a run with other settings" in capsys.readouterr().err
+
+
+def _alive(pid: int) -> bool:
+    """Running, not a zombie (an orphan that has ended waits for a reaper this container may not have)."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def _descendants(pid: int) -> set[int]:
+    """Live processes below ``pid`` (from /proc: every process's parent)."""
+    parent = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue  # ended meanwhile
+        parent[int(stat.parent.name)] = int(fields[1])
+    found, frontier = set(), {pid}
+    while frontier:
+        frontier = {p for p, pp in parent.items() if pp in frontier} - found
+        found |= frontier
+    return found
+
+
+def test_sigterm_stops_the_runner_with_its_runs_and_their_workers(tmp_path):
+    """As ``kill`` or a service manager stops it, with SIGINT ignored as a shell's background
+    jobs have it: nothing of the set goes on running without its runner (one run in flight, its
+    agents in two worker processes), and the run stopped is free to be resumed."""
+    cmd = [sys.executable, str(SCRIPTS / "run.py"), _smallest(), "--out", str(tmp_path), "--iterations-override",
+           "500", "--set", "steps=64", "--set", "checkpoint_every=1", "--seeds", "0", "--jobs", "1",
+           "--workers", "2", "--where", "algo=admm"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    below: set[int] = set()
+    try:
+        deadline = time.monotonic() + 120
+        while not any(xr.latest_resume_point(m.parent) for m in tmp_path.glob("*/*/*/metrics.csv")):
+            assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+            time.sleep(0.2)
+        below = _descendants(proc.pid)
+        proc.send_signal(signal.SIGTERM)
+        err = proc.communicate(timeout=60)[1]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        time.sleep(0.5)  # let a run that got the signal finish closing
+        left = [p for p in _descendants(proc.pid) | below if _alive(p)]
+        for p in left:
+            os.kill(p, signal.SIGKILL)
+    assert len(below) >= 3, below  # the run and its two agent workers
+    assert proc.returncode == 130, err
+    assert "run.py: interrupted; run it again to resume" in err
+    assert not left
+    log = next(tmp_path.glob("*/*/logs/*.log")).read_text()
+    assert "fednpg: interrupted" in log and "Traceback" not in log  # the run closed its workers itself
+    with run_dir_lock(next(tmp_path.glob("*/*/*/metrics.csv")).parent):
+        pass  # nothing holds the run any more: it can be resumed
 
 
 def _experiment_dir(tmp_path: Path, text: str) -> Path:

@@ -21,7 +21,7 @@ import yaml
 
 from fednpg.cli import main
 from fednpg.config import from_dict, versions
-from fednpg.runs import version_drift
+from fednpg.runs import run_dir_lock, version_drift
 from fednpg.simulate import build, latest_resume_point, point_round, run_round, simulate
 from fednpg_agent_node import state_io
 from fednpg_agent_node.state_io import StateError
@@ -233,3 +233,16 @@ def test_a_resume_under_other_package_versions_says_it_is_no_longer_bit_for_bit(
     assert version_drift(run) == [f"mujoco 0.0.1 -> {versions()['mujoco']}"]
     assert main(["simulate", "--resume", "--out", str(run), "--iterations", "3", "--quiet"]) == 0
     assert "mujoco 0.0.1 -> " in capsys.readouterr().err
+
+
+def test_a_run_directory_in_use_is_refused_in_one_line(tmp_path, capsys):
+    """Two simulators or launchers in one directory (a runner started twice) would interleave two
+    runs' metrics and resume points: the second is refused, the directory left as it was."""
+    run = tmp_path / "run"
+    with run_dir_lock(run):
+        for command in ("simulate", "run"):  # the ROS launcher holds it too, for its server node
+            assert main([command, "--out", str(run), "--iterations", "2", "--steps", "64", "--quiet"]) == 2
+            err = capsys.readouterr().err
+            assert err.count("\n") == 1 and f"{run} is in use by another fednpg process" in err
+    assert sorted(p.name for p in run.iterdir()) == [".lock"]
+    assert main(["simulate", "--out", str(run), "--iterations", "2", "--steps", "64", "--quiet"]) == 0  # freed

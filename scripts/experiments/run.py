@@ -68,6 +68,7 @@ from fednpg.plot import plot_runs, read_metrics
 from fednpg.pool import usable_cpus
 from fednpg.runs import export_dir, read_config, rounds_done, version_drift
 from fednpg.simulate import latest_resume_point, point_round
+from fednpg.stopping import stop_on_signals
 from fednpg_server_node.run_log import complete_rows
 from msgs_adapter.checks import ConfigError
 
@@ -515,7 +516,7 @@ def execute(todo: list[Run], jobs: int, root: Path, on_finished: Callable[[Run],
                     f"FAILED (exit {proc.returncode}), see {log_file(run.path)}"
                 print(progress.finished(f"{run.path.relative_to(root)} {status}", remaining), flush=True)
                 on_finished(run)
-    except BaseException:  # Ctrl-C, or a fault of run.py itself: no run goes on without its runner
+    except BaseException:  # Ctrl-C, kill, or a fault of run.py itself: no run goes on without its runner
         for proc in running:
             proc.terminate()
         for proc in running:
@@ -770,7 +771,8 @@ def main(argv: list[str] | None = None) -> int:
                 fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except BlockingIOError:
                 raise ConfigError(f"another run.py is working in {root}") from None
-            return _run(chosen, runs, todo, args.jobs, root, args.workers)
+            with stop_on_signals():  # kill (SIGTERM) stops its runs too, as Ctrl-C does
+                return _run(chosen, runs, todo, args.jobs, root, args.workers)
     except ConfigError as err:
         print(f"run.py: error: {err}", file=sys.stderr)
         return 2
