@@ -221,7 +221,7 @@ def parser() -> argparse.ArgumentParser:
                    help="record all federation traffic to the rosbag2 bag OUT/traffic/")
     r.add_argument("--namespaces", action="store_true", help="put agent i under /robot_i")
     r.add_argument("--round-timeout", type=float, default=300.0, help="seconds before a round closes without stragglers")
-    r.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID (default: a random private one)")
+    r.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID (default: a random one in 1-100)")
     r.add_argument("--resume", action="store_true",
                    help="continue the stopped federation in --out: server and agents from their last state")
     r.set_defaults(func=cmd_run)

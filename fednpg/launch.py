@@ -49,10 +49,15 @@ class LaunchOptions:
     live_host: str = "127.0.0.1"
 
 
+# drawn when no --domain-id is given: within 0-101, whose RTPS ports stay below Linux's ephemeral
+# range, and apart from the tests' (tests/rosutil.py: 101-230), so a launch never joins a test's
+DEFAULT_DOMAINS = (1, 100)
+
+
 def ros_env(domain_id: int | None = None) -> dict[str, str]:
     """Environment of every node: private domain, localhost discovery, large-message profile."""
     env = dict(os.environ)
-    env["ROS_DOMAIN_ID"] = str(domain_id if domain_id is not None else random.randint(1, 200))
+    env["ROS_DOMAIN_ID"] = str(domain_id if domain_id is not None else random.randint(*DEFAULT_DOMAINS))
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env["OPENBLAS_NUM_THREADS"] = env["OMP_NUM_THREADS"] = "1"  # one core per agent process
     env["PYTHONUNBUFFERED"] = "1"

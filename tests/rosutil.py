@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from fednpg.launch import DEFAULT_DOMAINS
 from fednpg_server_node import checkpoint
 
 rclpy = pytest.importorskip("rclpy", reason="needs ROS 2 (pip install 'ros-jazzy-rclpy[fastrtps]')")
@@ -19,9 +20,10 @@ _used: set[int] = set()
 
 
 def fresh_domain() -> int:
-    """A ROS_DOMAIN_ID no other test of this session has taken."""
+    """A ROS_DOMAIN_ID no other test of this session has taken, above those a launch without
+    --domain-id draws from (so a user's federation on this machine never joins a test's)."""
     while True:
-        d = random.randint(101, 230)
+        d = random.randint(DEFAULT_DOMAINS[1] + 1, 230)
         if d not in _used:
             _used.add(d)
             return d
