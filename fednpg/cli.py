@@ -78,7 +78,7 @@ def resolve(args: argparse.Namespace) -> RunConfig:
 
 def resumed(args: argparse.Namespace) -> RunConfig:
     """A stopped run's own settings (its config.yaml); only --iterations may change, to extend it."""
-    from .runs import read_config, rewrite_settings, version_drift
+    from .runs import read_config, version_drift
     given = [k for k in ("config", "env", "agents", "algo", "seed", "fraction", "rho", "delta", "eta", "step",
                          "steps", "hidden") if getattr(args, k) is not None] + (["set"] if args.set else [])
     if given:
@@ -93,8 +93,7 @@ def resumed(args: argparse.Namespace) -> RunConfig:
               f"be bit-identical to an uninterrupted run", file=sys.stderr, flush=True)
     if args.iterations is not None and args.iterations != cfg.iterations:
         positive("iterations", args.iterations, integer=True)
-        cfg.iterations = args.iterations
-        rewrite_settings(Path(args.out), cfg)
+        cfg.iterations = args.iterations  # config.yaml says so once the run is held (extend_settings)
     return cfg
 
 

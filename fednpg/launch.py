@@ -7,7 +7,6 @@ DDS files left in /dev/shm (``shm``: only theirs, whoever else runs on the machi
 """
 from __future__ import annotations
 
-import ctypes
 import functools
 import os
 import random
@@ -31,8 +30,8 @@ from msgs_adapter.names import RECORDER_NODE
 from msgs_adapter.signing import SERVER, node_keys_dir, principal, provision_keys
 
 from .config import SERVER_KEYS, RunConfig
-from .runs import rounds_done, run_dir_lock, run_id, write_config
-from .stopping import stop_on_signals
+from .runs import extend_settings, rounds_done, run_dir_lock, run_id, write_config
+from .stopping import die_with_parent, stop_on_signals
 from .shm import ShmLedger
 from .simulate import checkpoint_meta
 
@@ -96,8 +95,10 @@ def node_params(cfg: RunConfig, out: Path, opts: LaunchOptions) -> tuple[dict, l
 class Federation:
     """The child processes of one run, and their clean teardown."""
 
-    def __init__(self, out: Path, env: dict[str, str]):
-        self.out, self.env = out, env
+    def __init__(self, out: Path, env: dict[str, str], hold: tuple[int, ...] = ()):
+        """``hold``: file descriptors every child keeps open: the run directory's lock, so that
+        it stays held while any node that writes the run lives, the launcher killed or not."""
+        self.out, self.env, self.hold = out, env, hold
         self.procs: dict[str, subprocess.Popen] = {}
         self.shm = ShmLedger()
         (out / "logs").mkdir(parents=True, exist_ok=True)
@@ -110,7 +111,8 @@ class Federation:
         log = open(self.out / "logs" / f"{name}.log", "a")  # a resumed run adds to its logs
         self.procs[name] = subprocess.Popen(cmd, env=self.env, stdout=log, stderr=subprocess.STDOUT,
                                             stdin=subprocess.DEVNULL, start_new_session=True,
-                                            preexec_fn=functools.partial(_die_with_parent, os.getpid()))
+                                            preexec_fn=functools.partial(die_with_parent, os.getpid()),
+                                            pass_fds=self.hold)
         log.close()
         self.shm.watch(self.procs[name])
 
@@ -146,19 +148,7 @@ class Federation:
         return self.shm.clean()
 
 
-PR_SET_PDEATHSIG = 1
 MAX_DOMAIN_ID = 232  # the highest id whose RTPS ports fit in 16 bits (ROS 2 "About Domain ID")
-
-
-def _die_with_parent(launcher: int) -> None:
-    """In the child, before exec: SIGTERM when the launcher dies, even by SIGKILL (Linux's
-    parent-death signal), so no node outlives it; the nodes shut down cleanly on SIGTERM."""
-    try:
-        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
-    except (OSError, AttributeError):
-        return  # not Linux: the launcher's own teardown still stops them
-    if os.getppid() != launcher:  # it died before the signal was armed
-        os._exit(1)
 
 
 def _signal_group(p: subprocess.Popen, sig: int) -> None:
@@ -227,16 +217,18 @@ def run(cfg: RunConfig, out: str | Path, opts: LaunchOptions | None = None, prog
         raise ConfigError(f"--domain-id must be in 0..{MAX_DOMAIN_ID} (DDS derives UDP ports from it; "
                           f"0-101 is safe on Linux), got {opts.domain_id}")
     check_port(opts.live_port)  # here, before the nodes: the server node would fail only once started
-    with run_dir_lock(out):
-        return _launch(cfg, out, opts, progress, resume)
+    with run_dir_lock(out) as lock:
+        return _launch(cfg, out, opts, progress, resume, lock)
 
 
-def _launch(cfg: RunConfig, out: Path, opts: LaunchOptions, progress: bool, resume: bool) -> int:
-    if not resume:
+def _launch(cfg: RunConfig, out: Path, opts: LaunchOptions, progress: bool, resume: bool, lock: int) -> int:
+    if resume:
+        extend_settings(out, cfg)
+    else:
         prepare(cfg, out)
     env = {**ros_env(opts.domain_id), **opts.extra_env}
     server_p, agents_p = node_params(cfg, out, opts)
-    fed = Federation(out, env)
+    fed = Federation(out, env, hold=(lock,))
     start = rounds_done(out) if resume else 0
     bar = Progress(cfg.iterations, start=start) if progress else None
     code = 1

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import signal
 import traceback
 from typing import Any
 
@@ -66,6 +67,7 @@ def _failure(err: Exception) -> tuple[str, Exception]:
 
 
 def _serve(conn, cfg: AgentConfig, ids: list[int], seed: int) -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # a terminal's Ctrl-C reaches the group: the parent closes us
     limit_threads(1)
     try:
         agents = _Agents(cfg, ids, seed)
@@ -74,7 +76,10 @@ def _serve(conn, cfg: AgentConfig, ids: list[int], seed: int) -> None:
         conn.send(_failure(err))
         return
     while True:
-        op, arg = conn.recv()
+        try:
+            op, arg = conn.recv()
+        except EOFError:
+            return  # the parent is gone (killed): nothing to answer
         if op == "close":
             return
         try:

@@ -20,10 +20,12 @@ from .config import RunConfig, from_saved, load_yaml, versions
 
 
 @contextmanager
-def run_dir_lock(out: Path) -> Iterator[None]:
-    """Hold the run directory ``out`` (creating it) for this process: two simulators or launchers
-    in one directory, say a runner started twice, would interleave two runs' metrics and resume
-    points. The lock (flock on ``out/.lock``) dies with its process, SIGKILL included."""
+def run_dir_lock(out: Path) -> Iterator[int]:
+    """Hold the run directory ``out`` (creating it); yields the lock's file descriptor. Two
+    simulators or launchers in one directory, say a runner started twice, would interleave two
+    runs' metrics and resume points. The lock (flock on ``out/.lock``) lasts while any process
+    with that descriptor lives (a child it is passed to included), and not past them, SIGKILL
+    included."""
     out.mkdir(parents=True, exist_ok=True)
     with open(out / ".lock", "w") as lock:
         try:
@@ -31,7 +33,7 @@ def run_dir_lock(out: Path) -> Iterator[None]:
         except BlockingIOError:
             raise ConfigError(f"{out} is in use by another fednpg process (it holds {out / '.lock'}): "
                               f"wait for it to end or stop it") from None
-        yield
+        yield lock.fileno()
 
 
 def write_config(out: Path, cfg: RunConfig, extra: dict | None = None) -> None:
@@ -53,6 +55,13 @@ def version_drift(run: str | Path) -> list[str]:
     now = versions()
     return [f"{p} {then[p]} -> {now.get(p, 'missing')}" for p in NUMERIC_DEPENDENCIES
             if p in then and then[p] != now.get(p)]
+
+
+def extend_settings(out: Path, cfg: RunConfig) -> None:
+    """A resumed run given another --iterations: its config.yaml says so. Called with the run's
+    lock held, so a refused second process changes nothing."""
+    if read_config(out).iterations != cfg.iterations:
+        rewrite_settings(out, cfg)
 
 
 def rewrite_settings(out: Path, cfg: RunConfig) -> None:

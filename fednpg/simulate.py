@@ -24,7 +24,7 @@ from msgs_adapter.envelope import Envelope
 
 from .config import RunConfig
 from .pool import AgentPool
-from .runs import note_launch, rounds_done, run_dir_lock, write_config
+from .runs import extend_settings, note_launch, rounds_done, run_dir_lock, write_config
 
 KEEP_RESUME_POINTS = 2
 
@@ -123,7 +123,9 @@ def simulate(cfg: RunConfig, out: str | Path, progress: bool = True, workers: in
     limit_threads(1)
     out = Path(out)
     with run_dir_lock(out):
-        if not resume:
+        if resume:
+            extend_settings(out, cfg)
+        else:
             write_config(out, cfg)
         pool, server = build(cfg, workers)
         with pool:

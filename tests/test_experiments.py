@@ -271,7 +271,7 @@ def test_sigterm_stops_the_runner_with_its_runs_and_their_workers(tmp_path):
     cmd = [sys.executable, str(SCRIPTS / "run.py"), _smallest(), "--out", str(tmp_path), "--iterations-override",
            "500", "--set", "steps=64", "--set", "checkpoint_every=1", "--seeds", "0", "--jobs", "1",
            "--workers", "2", "--where", "algo=admm"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
     below: set[int] = set()
     try:
@@ -286,9 +286,11 @@ def test_sigterm_stops_the_runner_with_its_runs_and_their_workers(tmp_path):
         if proc.poll() is None:
             proc.kill()
         time.sleep(0.5)  # let a run that got the signal finish closing
-        left = [p for p in _descendants(proc.pid) | below if _alive(p)]
-        for p in left:
-            os.kill(p, signal.SIGKILL)
+        left = [p for p in below if _alive(p)]
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)  # whatever of its session is left, failed or not
+        except ProcessLookupError:
+            pass
     assert len(below) >= 3, below  # the run and its two agent workers
     assert proc.returncode == 130, err
     assert "run.py: interrupted; run it again to resume" in err

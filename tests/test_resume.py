@@ -246,3 +246,7 @@ def test_a_run_directory_in_use_is_refused_in_one_line(tmp_path, capsys):
             assert err.count("\n") == 1 and f"{run} is in use by another fednpg process" in err
     assert sorted(p.name for p in run.iterdir()) == [".lock"]
     assert main(["simulate", "--out", str(run), "--iterations", "2", "--steps", "64", "--quiet"]) == 0  # freed
+    config = (run / "config.yaml").read_text()
+    with run_dir_lock(run):  # a resume that would extend it changes nothing either
+        assert main(["simulate", "--resume", "--out", str(run), "--iterations", "3", "--quiet"]) == 2
+    assert (run / "config.yaml").read_text() == config

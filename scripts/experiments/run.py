@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import argparse
 import fcntl
+import functools
 import heapq
 import itertools
 import json
@@ -66,9 +67,9 @@ from fednpg.config import ALL_KEYS, RunConfig, from_dict, from_saved, load_yaml
 from fednpg.diagnostics import FINAL_SHARE, final, step_diagnostics
 from fednpg.plot import plot_runs, read_metrics
 from fednpg.pool import usable_cpus
-from fednpg.runs import export_dir, read_config, rounds_done, version_drift
+from fednpg.runs import export_dir, read_config, rounds_done, run_dir_lock, version_drift
 from fednpg.simulate import latest_resume_point, point_round
-from fednpg.stopping import stop_on_signals
+from fednpg.stopping import die_with_parent, stop_on_signals
 from fednpg_server_node.run_log import complete_rows
 from msgs_adapter.checks import ConfigError
 
@@ -487,7 +488,8 @@ def execute(todo: list[Run], jobs: int, root: Path, on_finished: Callable[[Run],
             while queue and len(running) < jobs:
                 run = queue.pop(0)
                 if run.path.exists() and not resumable(run):
-                    shutil.rmtree(run.path)  # stopped before its first resume point: start again
+                    with run_dir_lock(run.path):  # refused, not removed, while a stray process writes it
+                        shutil.rmtree(run.path)  # stopped before its first resume point: start again
                 cfile, log = config_file(run.path), log_file(run.path)
                 cfile.parent.mkdir(parents=True, exist_ok=True)
                 log.parent.mkdir(parents=True, exist_ok=True)
@@ -498,7 +500,8 @@ def execute(todo: list[Run], jobs: int, root: Path, on_finished: Callable[[Run],
                           f"not be bit-identical to an uninterrupted run", flush=True)
                 with open(log, "a") as f:
                     proc = subprocess.Popen(command(run, cfile, workers), stdout=f, stderr=subprocess.STDOUT,
-                                            stdin=subprocess.DEVNULL, env=env)
+                                            stdin=subprocess.DEVNULL, env=env,
+                                            preexec_fn=functools.partial(die_with_parent, os.getpid()))
                 running[proc] = (run, time.monotonic())
             time.sleep(0.5)
             for proc in [p for p in running if p.poll() is not None]:
