@@ -58,3 +58,5 @@ launches:
   workers: 1
 - round: 430
   workers: 1
+- round: 580
+  workers: 1

@@ -56,3 +56,5 @@ versions:
 launches:
 - round: 0
   workers: 1
+- round: 160
+  workers: 1
