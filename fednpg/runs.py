@@ -5,7 +5,7 @@ from __future__ import annotations
 import fcntl
 import re
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from contextlib import AbstractContextManager, contextmanager
 from pathlib import Path
 
 import yaml
@@ -20,20 +20,24 @@ from .config import RunConfig, from_saved, load_yaml, versions
 
 
 @contextmanager
-def run_dir_lock(out: Path) -> Iterator[int]:
-    """Hold the run directory ``out`` (creating it); yields the lock's file descriptor. Two
-    simulators or launchers in one directory, say a runner started twice, would interleave two
-    runs' metrics and resume points. The lock (flock on ``out/.lock``) lasts while any process
-    with that descriptor lives (a child it is passed to included), and not past them, SIGKILL
-    included."""
-    out.mkdir(parents=True, exist_ok=True)
-    with open(out / ".lock", "w") as lock:
+def exclusive(lock_path: Path, busy: str) -> Iterator[int]:
+    """Hold an flock on ``lock_path``, or raise ConfigError(``busy``) if another holds it;
+    yields its file descriptor. The lock lasts while any process with that descriptor lives
+    (a child it is passed to included), and not past them, SIGKILL included."""
+    with open(lock_path, "w") as lock:
         try:
             fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
-            raise ConfigError(f"{out} is in use by another fednpg process (it holds {out / '.lock'}): "
-                              f"wait for it to end or stop it") from None
+            raise ConfigError(busy) from None
         yield lock.fileno()
+
+
+def run_dir_lock(out: Path) -> AbstractContextManager[int]:
+    """Hold the run directory ``out`` (creating it): two simulators or launchers in one
+    directory, say a runner started twice, would interleave two runs' metrics and resume points."""
+    out.mkdir(parents=True, exist_ok=True)
+    return exclusive(out / ".lock", f"{out} is in use by another fednpg process (it holds {out / '.lock'}): "
+                                    f"wait for it to end or stop it")
 
 
 def write_config(out: Path, cfg: RunConfig, extra: dict | None = None) -> None:

@@ -22,7 +22,8 @@ PREFIX = "fastrtps_"
 LOCKS = ("_el", "_sl")
 
 
-def _fd_targets(pid: int | str) -> list[str]:
+def fd_targets(pid: int | str) -> list[str]:
+    """What process ``pid``'s open file descriptors point at (empty once it is gone)."""
     try:
         fds = os.listdir(f"/proc/{pid}/fd")
     except OSError:
@@ -38,7 +39,7 @@ def _fd_targets(pid: int | str) -> list[str]:
 
 def held_locks(pid: int) -> set[str]:
     """The Fast DDS lock files under /dev/shm that process ``pid`` holds open."""
-    names = {t.removeprefix(SHM) for t in _fd_targets(pid) if t.startswith(SHM)}
+    names = {t.removeprefix(SHM) for t in fd_targets(pid) if t.startswith(SHM)}
     return {n for n in names if n.startswith(PREFIX) and n.endswith(LOCKS)}
 
 
@@ -57,7 +58,7 @@ def shm_in_use() -> set[str]:
                 used.update(line.rsplit(SHM, 1)[1].strip() for line in f if SHM in line)
         except OSError:
             continue
-        used.update(t.removeprefix(SHM) for t in _fd_targets(pid) if t.startswith(SHM))
+        used.update(t.removeprefix(SHM) for t in fd_targets(pid) if t.startswith(SHM))
     return {name.removesuffix(" (deleted)") for name in used}
 
 

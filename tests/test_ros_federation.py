@@ -7,7 +7,6 @@ import signal
 import subprocess
 import sys
 import threading
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,7 +17,7 @@ from fednpg import cli
 from fednpg.config import from_dict
 from fednpg.launch import Federation, LaunchOptions, node_params, prepare, ros_env, run
 from fednpg.runs import run_dir_lock
-from fednpg.shm import SHM, ShmLedger, held_locks, locked_by, shm_in_use
+from fednpg.shm import SHM, ShmLedger, fd_targets, held_locks, locked_by, shm_in_use
 from fednpg.simulate import simulate
 from fednpg_server_node import checkpoint
 
@@ -148,7 +147,7 @@ def test_sigkill_of_the_launcher_leaves_no_node_behind(tmp_path):
         wait_for(lambda: len(metrics_rows(out)) >= 1, 120, "round 1")
         pids = [int(line.split()[0]) for line in our_processes(out)]
         lock = str((out / ".lock").resolve())  # every node holds the run, not the launcher only
-        assert len(pids) >= 4 and all(lock in _open_files(p) for p in pids), [(p, _open_files(p)) for p in pids]
+        assert len(pids) >= 4 and all(lock in fd_targets(p) for p in pids), [(p, fd_targets(p)) for p in pids]
         proc.kill()  # SIGKILL: no handler, no teardown
         proc.wait()
         wait_for(lambda: not our_processes(out), 30, "the nodes to die with their launcher")
@@ -157,16 +156,6 @@ def test_sigkill_of_the_launcher_leaves_no_node_behind(tmp_path):
     finally:
         for line in our_processes(out):
             os.kill(int(line.split()[0]), signal.SIGKILL)
-
-
-def _open_files(pid: int) -> set[str]:
-    out = set()
-    for fd in Path(f"/proc/{pid}/fd").iterdir():
-        try:
-            out.add(os.readlink(fd))
-        except OSError:
-            pass  # closed meanwhile
-    return out
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])

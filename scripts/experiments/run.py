@@ -44,7 +44,6 @@ smoke-scale set (150 iterations).
 from __future__ import annotations
 
 import argparse
-import fcntl
 import functools
 import heapq
 import itertools
@@ -67,7 +66,7 @@ from fednpg.config import ALL_KEYS, RunConfig, from_dict, from_saved, load_yaml
 from fednpg.diagnostics import FINAL_SHARE, final, step_diagnostics
 from fednpg.plot import plot_runs, read_metrics
 from fednpg.pool import usable_cpus
-from fednpg.runs import export_dir, read_config, rounds_done, run_dir_lock, version_drift
+from fednpg.runs import exclusive, export_dir, read_config, rounds_done, run_dir_lock, version_drift
 from fednpg.simulate import latest_resume_point, point_round
 from fednpg.stopping import die_with_parent, stop_on_signals
 from fednpg_server_node.run_log import complete_rows
@@ -769,13 +768,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.dry_run:
             return 0
         root.mkdir(parents=True, exist_ok=True)
-        with open(root / ".lock", "w") as lock:
-            try:
-                fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:
-                raise ConfigError(f"another run.py is working in {root}") from None
-            with stop_on_signals():  # kill (SIGTERM) stops its runs too, as Ctrl-C does
-                return _run(chosen, runs, todo, args.jobs, root, args.workers)
+        with exclusive(root / ".lock", f"another run.py is working in {root}"), \
+                stop_on_signals():  # kill (SIGTERM) stops its runs too, as Ctrl-C does
+            return _run(chosen, runs, todo, args.jobs, root, args.workers)
     except ConfigError as err:
         print(f"run.py: error: {err}", file=sys.stderr)
         return 2
