@@ -126,17 +126,20 @@ def test_where_picks_the_runs_of_one_setting_value(tmp_path):
 
 
 def test_time_left_at_measured_rates_bounds_the_groups_with_no_complete_run():
-    """Every measured group has run slower than the model: the unmeasured ones get the
-    measured range as well as the model's own figure."""
-    todo = [SimpleNamespace(cfg=SimpleNamespace(env=env, algo="admm")) for env in ("Swimmer-v4", "Hopper-v4")]
+    """Every measured group has run slower than the model: an unmeasured group gets its
+    algorithm's measured range on other tasks (every group's if it has none) besides the
+    model's own figure."""
+    todo = [SimpleNamespace(cfg=SimpleNamespace(env=env, algo=algo))
+            for env, algo in (("Swimmer-v4", "admm"), ("Hopper-v4", "admm"), ("Hopper-v4", "fedppo"))]
     rates = {"Swimmer admm": (1.5, 3), "Swimmer fednpg-cg": (2.0, 1)}
-    lines = xr.at_measured_rates(todo, [100.0, 1000.0], [1, 1], rates, 0, 2)
+    lines = xr.at_measured_rates(todo, [100.0, 1000.0, 1000.0], [1, 1, 1], rates, 0, 2)
     assert lines[0] == ("measured, complete runs' core time against the model: Swimmer admm 1.50x (3 runs), "
                         "Swimmer fednpg-cg 2.00x (1 run)")
-    assert lines[1].startswith("  at those rates: 0:19:10 single-core, 0:16:40 wall at --jobs 2; 91% of the estimate")
-    assert lines[2] == "  with those groups at the measured groups' 1.50x-2.00x: 0:25:00-0:33:20 wall at --jobs 2"
+    assert lines[1].startswith("  at those rates: 0:35:50 single-core, 0:19:10 wall at --jobs 2; 95% of the estimate")
+    assert lines[2] == ("  with those groups at their algorithm's measured range (Hopper admm 1.50x-1.50x, "
+                        "Hopper fedppo 1.50x-2.00x): 0:27:30-0:33:20 wall at --jobs 2")
     assert len(xr.at_measured_rates(todo[:1], [100.0], [1], rates, 0, 2)) == 2  # all measured: no range
-    assert xr.at_measured_rates(todo, [100.0, 1000.0], [1, 1], {}, 0, 2) == []
+    assert xr.at_measured_rates(todo, [100.0, 1000.0, 1000.0], [1, 1, 1], {}, 0, 2) == []
 
 
 def _timed_run(tmp_path: Path, launches: object, agents: int = 2, rounds: int = 6) -> Path:

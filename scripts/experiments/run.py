@@ -730,26 +730,38 @@ def at_measured_rates(todo: list[Run], costs: list[float], spread: list[int],
                       rates: dict[str, tuple[float, int]], unusable: int, jobs: int) -> list[str]:
     """The plan's time left at the complete runs' measured rates. A group with no complete run
     keeps the model, which every measured group has exceeded so far, so that figure is bounded
-    again with those groups at the lowest and the highest measured rate."""
+    again with each such group between the lowest and the highest rate its algorithm was measured
+    at on other tasks (an algorithm's overhead over the model travels; FedPPO's dearer rate need
+    not bound an NPG group), or of every measured group if its algorithm has none."""
     if not rates or not todo:
         return []
     ratio = {g: x for g, (x, _) in rates.items()}
     groups = [cost_group(r.cfg) for r in todo]
 
-    def wall(unmeasured_at: float) -> float:
-        return makespan_s([c * ratio.get(g, unmeasured_at) / k for g, c, k in zip(groups, costs, spread)], jobs)
+    def wall(unmeasured_at: dict[str, float]) -> float:
+        return makespan_s([c * ratio.get(g, unmeasured_at.get(g, 1.0)) / k
+                           for g, c, k in zip(groups, costs, spread)], jobs)
     scaled = sum(c * ratio.get(g, 1.0) for g, c in zip(groups, costs))
     unmeasured = sum(c for g, c in zip(groups, costs) if g not in ratio) / sum(costs)
     lines = ["measured, complete runs' core time against the model: " + ", ".join(
         f"{g} {x:.2f}x ({n} run{'s' if n > 1 else ''})" for g, (x, n) in sorted(rates.items()))
         + (f"; {unusable} complete run(s) without a usable wall_time_s or launches left out" if unusable else ""),
-        f"  at those rates: {clock(scaled)} single-core, {clock(wall(1.0))} wall at --jobs {jobs}; "
+        f"  at those rates: {clock(scaled)} single-core, {clock(wall({}))} wall at --jobs {jobs}; "
         f"{unmeasured:.0%} of the estimate is of groups with no complete run (the model's kept)"]
     if unmeasured > 0:
-        low, high = min(ratio.values()), max(ratio.values())
-        lines.append(f"  with those groups at the measured groups' {low:.2f}x-{high:.2f}x: "
-                     f"{clock(wall(low))}-{clock(wall(high))} wall at --jobs {jobs}")
+        bounds = {g: _algorithm_range(g, ratio) for g in sorted(set(groups) - ratio.keys())}
+        lines.append("  with those groups at their algorithm's measured range (" + ", ".join(
+            f"{g} {lo:.2f}x-{hi:.2f}x" for g, (lo, hi) in bounds.items()) + "): "
+            f"{clock(wall({g: lo for g, (lo, _) in bounds.items()}))}-"
+            f"{clock(wall({g: hi for g, (_, hi) in bounds.items()}))} wall at --jobs {jobs}")
     return lines
+
+
+def _algorithm_range(group: str, ratio: dict[str, float]) -> tuple[float, float]:
+    """The lowest and highest measured rate of ``group``'s algorithm on other tasks; of every
+    measured group if that algorithm has none."""
+    same = [x for g, x in ratio.items() if g.split(" ", 1)[1] == group.split(" ", 1)[1]] or list(ratio.values())
+    return min(same), max(same)
 
 
 def main(argv: list[str] | None = None) -> int:
