@@ -17,7 +17,6 @@ from fednpg.simulate import build, run_round
 def test_swimmer_admm_learns():
     cfg = from_dict({"env": "Swimmer-v4", "agents": 3, "iterations": 8, "seed": 0, "steps": 1000})
     pool, server = build(cfg)
-    agents = pool.agents
     returns = [run_round(pool, server).mean_return for _ in range(cfg.iterations)]
     assert np.mean(returns[-3:]) > 18.0, returns
     assert np.mean(returns[-3:]) > returns[0] + 12.0, returns
@@ -59,7 +58,6 @@ def test_admm_weights_do_not_drift_where_the_batch_cannot_see(warm):
     rounds at T = 1,024: 17 -> 117, and the return fell from 2,200 to 234)."""
     cfg = from_dict({"env": "Hopper-v4", "agents": 1, "seed": 0, "steps": 256, "cg_warm_start": warm})
     pool, server = build(cfg)
-    agents = pool.agents
     start = np.linalg.norm(server.state.theta)
     for _ in range(150):
         res = run_round(pool, server)

@@ -76,7 +76,6 @@ def test_fednpg_and_distributed_cg_give_the_same_updates():
     for algo in ("fednpg", "fednpg-cg"):
         cfg = from_dict({**base, "algo": algo, "cg_iters": 200, "cg_tol": 1e-30})
         pool, server = build(cfg)
-        agents = pool.agents
         thetas[algo] = [run_round(pool, server).theta for _ in range(3)]
     for a, b in zip(thetas["fednpg"], thetas["fednpg-cg"]):
         assert np.allclose(a, b, rtol=1e-7, atol=1e-9)
