@@ -2,10 +2,9 @@
 server's (fednpg_server_node.run_log), shared by the simulator and the ROS server node."""
 from __future__ import annotations
 
-import fcntl
 import re
-from collections.abc import Callable, Iterator
-from contextlib import AbstractContextManager, contextmanager
+from collections.abc import Callable
+from contextlib import AbstractContextManager
 from pathlib import Path
 
 import yaml
@@ -13,23 +12,11 @@ import yaml
 from fednpg_server_node.checkpoint import CheckpointError
 from fednpg_server_node.run_log import complete_rows
 from msgs_adapter.checks import ConfigError
+from msgs_adapter.dir_lock import exclusive
 from msgs_adapter.mcap_io import log_home
 from msgs_adapter.signing import Verifier
 
 from .config import RunConfig, from_saved, load_yaml, versions
-
-
-@contextmanager
-def exclusive(lock_path: Path, busy: str) -> Iterator[int]:
-    """Hold an flock on ``lock_path``, or raise ConfigError(``busy``) if another holds it;
-    yields its file descriptor. The lock lasts while any process with that descriptor lives
-    (a child it is passed to included), and not past them, SIGKILL included."""
-    with open(lock_path, "w") as lock:
-        try:
-            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            raise ConfigError(busy) from None
-        yield lock.fileno()
 
 
 def run_dir_lock(out: Path) -> AbstractContextManager[int]:

@@ -109,7 +109,11 @@ def test_a_fleet_below_its_quorum_ends_the_run_with_the_reason_and_its_checkpoin
 def test_an_agent_back_after_missed_rounds_catches_up_its_dual_steps(tmp_path):
     """kill -9 an agent, let two rounds pass without it, start it again: it continues from its
     saved state, asks the server for the y_i and lambda_i it missed, and answers the same round.
-    Then every agent's lambda_i is the server's mirror bit for bit, so sum lambda_i = 0."""
+    Then every agent's lambda_i is the server's mirror bit for bit, so sum lambda_i = 0.
+
+    Meanwhile a second server and a second agent 0 started by hand on the same params (same
+    run_dir, same state_dir) are refused in one line and change nothing; the SIGKILLed agent
+    left no stale lock behind."""
     from fednpg_agent_node import state_io
     cfg = from_dict({**SWIMMER_3, "iterations": 10, "steps": 300})  # rounds enough for its restart (2 s here)
     out = tmp_path / "run"
@@ -121,9 +125,12 @@ def test_an_agent_back_after_missed_rounds_catches_up_its_dual_steps(tmp_path):
         wait_for(lambda: len(metrics_rows(out)) >= 2, 120, "round 2")
         os.killpg(fed.procs["agent_1"].pid, signal.SIGKILL)
         gone = len(metrics_rows(out))
+        fed.start("server_twin", "fednpg_server_node.node", out / "params" / "server.yaml")
+        fed.start("agent_0_twin", "fednpg_agent_node.node", out / "params" / "agent_0.yaml")
         wait_for(lambda: len(metrics_rows(out)) >= gone + 2, 120, "two rounds without agent 1")
         fed.start("agent_1", "fednpg_agent_node.node", out / "params" / "agent_1.yaml")
         assert fed.procs["server"].wait(timeout=180) == 0
+        wait_for(lambda: not {"server_twin", "agent_0_twin"} & set(fed.alive()), 60, "the twins to exit")
     finally:
         fed.stop()
         fed.clean_shm()
@@ -131,6 +138,11 @@ def test_an_agent_back_after_missed_rounds_catches_up_its_dual_steps(tmp_path):
     back = [int(r["round"]) for r in rows if r["participants"] == "3" and int(r["round"]) > gone + 2]
     assert back and back[-1] == cfg.iterations, [(r["round"], r["participants"]) for r in rows]
     assert "missed broadcasts since round" in (out / "logs" / "server.log").read_text()
+    for twin, line in (("server_twin", f"fednpg_server: error: run_dir {out.resolve()} has another fednpg server"),
+                       ("agent_0_twin", "fednpg_agent: error: agent 0 has another node writing its state to ")):
+        log = (out / "logs" / f"{twin}.log").read_text()
+        assert fed.procs[twin].returncode == 2 and "Traceback" not in log, log
+        assert [row for row in log.splitlines() if "error" in row][-1].startswith(line), log
     final = checkpoint.load(checkpoint.path_for(out / "checkpoints", cfg.iterations))[0]
     lam = {i: state_io.load(sorted((out / "agents" / f"agent_{i}").glob("round_*.npz"))[-1])["strategy"]["admm"]["lam"]
            for i in range(3)}

@@ -29,6 +29,7 @@ from std_msgs.msg import Float64MultiArray, String  # noqa: E402
 from msgs_adapter import qos  # noqa: E402
 from msgs_adapter.checks import ConfigError  # noqa: E402
 from msgs_adapter.codec import from_msg, to_msg  # noqa: E402
+from msgs_adapter.dir_lock import hold  # noqa: E402
 from msgs_adapter.envelope import EnvelopeError  # noqa: E402
 from msgs_adapter.checks import ParamDoc  # noqa: E402
 from msgs_adapter.node_main import SHARED_PARAMS, guarded, keys, run_node, subscriber_nodes  # noqa: E402
@@ -88,6 +89,10 @@ class AgentNode(Node):
         self.signer, self.verifier = keys(self, principal(agent_id), [SERVER])
         self.throttled = RateLimitedLog(self.get_logger().warning)
         self.ring = StateRing(Path(p["state_dir"]) / f"agent_{agent_id}") if p["state_dir"] else None
+        if self.ring is not None:  # two nodes of one agent would write over each other's resume points
+            self.ring.dir.mkdir(parents=True, exist_ok=True)
+            self.lock = hold(self.ring.dir / ".lock", f"agent {agent_id} has another node writing its state to "
+                             f"{self.ring.dir} (it holds .lock there): stop it, or give this one another state_dir")
         self.restored = self.ring is None  # with a ring: restore (or not) at the first broadcast
         self.pub = self.create_publisher(Float64MultiArray, qos.update_topic(agent_id), qos.large_vectors())
         self.metrics = self.create_publisher(String, qos.metrics_topic(agent_id), qos.metrics())

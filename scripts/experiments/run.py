@@ -66,11 +66,12 @@ from fednpg.config import ALL_KEYS, RunConfig, from_dict, from_saved, load_yaml
 from fednpg.diagnostics import FINAL_SHARE, final, step_diagnostics
 from fednpg.plot import plot_runs, read_metrics
 from fednpg.pool import usable_cpus
-from fednpg.runs import exclusive, export_dir, read_config, rounds_done, run_dir_lock, version_drift
+from fednpg.runs import export_dir, read_config, rounds_done, run_dir_lock, version_drift
 from fednpg.simulate import latest_resume_point, point_round
 from fednpg.stopping import die_with_parent, stop_on_signals
 from fednpg_server_node.run_log import complete_rows
 from msgs_adapter.checks import ConfigError
+from msgs_adapter.dir_lock import exclusive
 
 EXPERIMENTS_DIR = Path(__file__).resolve().parent
 BUDGETS = ("paper", "horizon", "cpu")
