@@ -25,6 +25,7 @@ from msgs_adapter.envelope import Envelope
 from .config import RunConfig
 from .pool import AgentPool
 from .runs import extend_settings, note_launch, rounds_done, run_dir_lock, write_config
+from .stopping import uninterrupted
 
 KEEP_RESUME_POINTS = 2
 
@@ -146,10 +147,11 @@ def _rounds(cfg: RunConfig, out: Path, pool: AgentPool, server: FedServer, worke
     try:
         while server.state.round < cfg.iterations:
             res = run_round(pool, server)
-            row = rec.record(res, server)
+            with uninterrupted():  # a stop signal waits for the round's row and resume point
+                row = rec.record(res, server)
+                if res.round % cfg.checkpoint_every == 0 or res.round == cfg.iterations:
+                    save_resume_point(out, pool, server, meta)
             results.append(res)
-            if res.round % cfg.checkpoint_every == 0 or res.round == cfg.iterations:
-                save_resume_point(out, pool, server, meta)
             if bar:
                 bar.show(row)
             if live:

@@ -4,13 +4,16 @@ SIGINT and SIGTERM both become KeyboardInterrupt. Explicitly both: a POSIX shell
 background jobs with SIGINT ignored, and a service manager (or ``kill``) stops with SIGTERM,
 whose default action kills the process without its ``finally`` blocks, leaving its children
 (ROS nodes, simulator runs) orphaned. A parent killed by SIGKILL runs no ``finally`` at all:
-``die_with_parent`` covers that.
+``die_with_parent`` covers that. And a KeyboardInterrupt raised in the middle of writing a
+file can leave the writer broken (zipfile then raises its own ValueError, with a traceback):
+``uninterrupted`` holds the signal until the write is whole.
 """
 from __future__ import annotations
 
 import ctypes
 import os
 import signal
+import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 
@@ -30,6 +33,27 @@ def stop_on_signals() -> Iterator[None]:
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+
+
+@contextmanager
+def uninterrupted() -> Iterator[None]:
+    """Within the block SIGINT and SIGTERM wait; after it, the first one caught is raised again,
+    to the handler it would have met (KeyboardInterrupt under ``stop_on_signals``). Only the
+    main thread can swap handlers, and only Python-installed ones are swapped: elsewhere the
+    block runs unguarded."""
+    if threading.current_thread() is not threading.main_thread() or \
+            any(signal.getsignal(sig) is None for sig in SIGNALS):
+        yield
+        return
+    held: list[int] = []
+    previous = {sig: signal.signal(sig, lambda signum, _frame: held.append(signum)) for sig in SIGNALS}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    if held:
+        signal.raise_signal(held[0])
 
 
 PR_SET_PDEATHSIG = 1

@@ -267,10 +267,13 @@ def _descendants(pid: int) -> set[int]:
     return found
 
 
-def test_sigterm_stops_the_runner_with_its_runs_and_their_workers(tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL])
+def test_a_killed_runner_leaves_no_run_or_worker_behind(tmp_path, sig):
     """As ``kill`` or a service manager stops it, with SIGINT ignored as a shell's background
     jobs have it: nothing of the set goes on running without its runner (one run in flight, its
-    agents in two worker processes), and the run stopped is free to be resumed."""
+    agents in two worker processes), and the run stopped is free to be resumed. SIGTERM: the
+    runner stops its runs itself; SIGKILL (or a second signal while it does): the kernel's
+    parent-death signal stops them."""
     cmd = [sys.executable, str(SCRIPTS / "run.py"), _smallest(), "--out", str(tmp_path), "--iterations-override",
            "500", "--set", "steps=64", "--set", "checkpoint_every=1", "--seeds", "0", "--jobs", "1",
            "--workers", "2", "--where", "algo=admm"]
@@ -283,20 +286,21 @@ def test_sigterm_stops_the_runner_with_its_runs_and_their_workers(tmp_path):
             assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
             time.sleep(0.2)
         below = _descendants(proc.pid)
-        proc.send_signal(signal.SIGTERM)
+        proc.send_signal(sig)
         err = proc.communicate(timeout=60)[1]
     finally:
         if proc.poll() is None:
             proc.kill()
-        time.sleep(0.5)  # let a run that got the signal finish closing
-        left = [p for p in below if _alive(p)]
+        end = time.monotonic() + 30  # let a run that got the signal finish closing its workers
+        while (left := [p for p in below if _alive(p)]) and time.monotonic() < end:
+            time.sleep(0.2)
         try:
             os.killpg(proc.pid, signal.SIGKILL)  # whatever of its session is left, failed or not
         except ProcessLookupError:
             pass
     assert len(below) >= 3, below  # the run and its two agent workers
-    assert proc.returncode == 130, err
-    assert "run.py: interrupted; run it again to resume" in err
+    assert proc.returncode == (130 if sig == signal.SIGTERM else -sig), err
+    assert ("run.py: interrupted; run it again to resume" in err) == (sig == signal.SIGTERM)
     assert not left
     log = next(tmp_path.glob("*/*/logs/*.log")).read_text()
     assert "fednpg: interrupted" in log and "Traceback" not in log  # the run closed its workers itself
