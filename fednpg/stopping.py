@@ -40,7 +40,7 @@ def uninterrupted() -> Iterator[None]:
     """Within the block SIGINT and SIGTERM wait; after it, the first one caught is raised again,
     to the handler it would have met (KeyboardInterrupt under ``stop_on_signals``). Only the
     main thread can swap handlers, and only Python-installed ones are swapped: elsewhere the
-    block runs unguarded."""
+    block runs unguarded. (A ROS node needs none: it stops between callbacks, node_main.)"""
     if threading.current_thread() is not threading.main_thread() or \
             any(signal.getsignal(sig) is None for sig in SIGNALS):
         yield

@@ -20,6 +20,7 @@ from fednpg.runs import run_dir_lock
 from fednpg.shm import SHM, ShmLedger, fd_targets, held_locks, locked_by, shm_in_use
 from fednpg.simulate import simulate
 from fednpg_server_node import checkpoint
+from msgs_adapter.checks import ConfigError
 
 SWIMMER_3 = {"env": "Swimmer-v4", "agents": 3, "iterations": 3, "steps": 600, "seed": 4, "keep_checkpoints": 0}
 
@@ -163,11 +164,20 @@ def test_sigkill_of_the_launcher_leaves_no_node_behind(tmp_path):
         proc.kill()  # SIGKILL: no handler, no teardown
         proc.wait()
         wait_for(lambda: not our_processes(out), 30, "the nodes to die with their launcher")
-        with run_dir_lock(out):
-            pass  # and they hold it no longer
+        # and they hold it no longer: a process's command line is gone from ps while the kernel
+        # still tears down its memory, before it closes its files, so give that a moment
+        wait_for(lambda: _free(out), 10, "the run's lock to be free")
     finally:
         for line in our_processes(out):
             os.kill(int(line.split()[0]), signal.SIGKILL)
+
+
+def _free(out) -> bool:
+    try:
+        with run_dir_lock(out):
+            return True
+    except ConfigError:
+        return False
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
@@ -193,6 +203,38 @@ def test_ctrl_c_tears_everything_down(tmp_path, sig):
     left = [files for files in owned if not busy.intersection(files) and any(os.path.exists(SHM + f) for f in files)]
     assert owned and not left, left
     assert checkpoint.latest(out / "checkpoints") is not None
+
+
+SAVER = """
+import os, signal, sys, time
+from rclpy.node import Node
+from msgs_adapter.node_main import run_node
+
+class Saver(Node):
+    def __init__(self):
+        super().__init__("saver")
+        self.done = False
+        self.create_timer(0.05, self.save)
+
+    def save(self):
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(0.5)  # what a checkpoint write would be doing
+        print("written", flush=True)
+
+sys.exit(run_node(Saver, "saver"))
+"""
+
+
+@pytest.mark.parametrize("start", [signal.default_int_handler, signal.SIG_IGN], ids=["sigint", "sigint-ignored"])
+def test_a_node_stopped_while_it_saves_finishes_the_file_first(tmp_path, start):
+    """A stop signal in the middle of a callback (a checkpoint write) lets it end, then stops
+    the node: exit 130, no traceback; also with SIGINT ignored at start, as in a shell's
+    background job (before: KeyboardInterrupt mid-write, or exit 0)."""
+    (tmp_path / "saver.py").write_text(SAVER)
+    proc = subprocess.run([sys.executable, str(tmp_path / "saver.py")], env=ros_env(fresh_domain()), timeout=60,
+                          capture_output=True, text=True, preexec_fn=lambda: signal.signal(signal.SIGINT, start))
+    assert proc.returncode == 130 and proc.stdout == "written\n", (proc.stdout, proc.stderr)
+    assert "Traceback" not in proc.stderr, proc.stderr
 
 
 def test_teardown_removes_its_own_shm_files_and_nobody_elses(tmp_path, monkeypatch):

@@ -18,7 +18,8 @@ def test_a_stop_signal_within_a_write_takes_effect_after_it():
         with pytest.raises(KeyboardInterrupt, match="SIGTERM"):
             with uninterrupted():
                 os.kill(os.getpid(), signal.SIGTERM)
-                os.kill(os.getpid(), signal.SIGINT)  # a second one changes nothing: the first is raised
+                with uninterrupted():  # nested: held to the outer block's end
+                    os.kill(os.getpid(), signal.SIGINT)  # a second one changes nothing: the first is raised
                 written.append("whole")
         assert [signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)] == [interrupt, interrupt]
         with uninterrupted():  # no signal: nothing raised

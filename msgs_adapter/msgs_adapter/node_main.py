@@ -8,6 +8,7 @@ configuration or failure (one line on stderr), 130 Ctrl-C / shutdown.
 from __future__ import annotations
 
 import functools
+import signal
 import sys
 from collections import Counter
 from typing import Callable
@@ -45,26 +46,46 @@ def subscriber_nodes(node: Node, topic: str) -> Counter:
 
 def run_node(make_node: Callable[[], Node], prog: str, argv: list[str] | None = None,
              errors: tuple[type[BaseException], ...] = (), poll_s: float = 0.1) -> int:
+    stops = stop_between_callbacks()
     rclpy.init(args=argv if argv is not None else sys.argv)
     code, node = 0, None
     try:
         node = make_node()
-        while rclpy.ok() and not node.done:
+        while rclpy.ok() and not node.done and not stops:
             rclpy.spin_once(node, timeout_sec=poll_s)
+        if stops:
+            raise KeyboardInterrupt(signal.Signals(stops[0]).name)
         if getattr(node, "failure", None):
             raise ConfigError(node.failure)
         if hasattr(node, "close"):
             node.close()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        code = 130
     except (ConfigError, InvalidParameterTypeException, *errors) as err:
         print(f"{prog}: error: {err}", file=sys.stderr)
         code = 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        code = 130
+    except Exception:
+        if not stops:
+            raise
+        code = 130  # stopped while starting: whatever the closed context cut short
     finally:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
     return code
+
+
+def stop_between_callbacks() -> list[int]:
+    """Before rclpy.init: SIGINT and SIGTERM only noted (in the list returned), so a node stops
+    at its next spin, never inside a callback, and a checkpoint or a metrics row is never cut
+    short (Python's default SIGINT handler raised KeyboardInterrupt wherever the node was).
+    rclpy.init installs its handlers over these, passes each signal on to them and wakes the
+    spin. A stop exits 130 (it used to exit 0, as if the work were done, whenever Python's
+    handler did not raise: SIGTERM, or SIGINT ignored at start as in a shell's background job)."""
+    stops: list[int] = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda signum, _frame: stops.append(signum))
+    return stops
 
 
 def guarded(callback: Callable) -> Callable:
