@@ -17,7 +17,7 @@ from fednpg_agent_node import state_io
 from fednpg_agent_node.agent import limit_threads, policy_spec
 from fednpg_server_node import checkpoint
 from fednpg_server_node.live import LiveView
-from fednpg_server_node.run_log import Progress, RunRecorder
+from fednpg_server_node.run_log import Progress, RunRecorder, server_lock
 from fednpg_server_node.server import FedServer, RoundResult
 from msgs_adapter.checks import ConfigError
 from msgs_adapter.envelope import Envelope
@@ -123,7 +123,7 @@ def simulate(cfg: RunConfig, out: str | Path, progress: bool = True, workers: in
     ``live``: a Foxglove view that shows each round as it closes."""
     limit_threads(1)
     out = Path(out)
-    with run_dir_lock(out):
+    with run_dir_lock(out), server_lock(out):  # the latter: no server node may write it either
         if resume:
             extend_settings(out, cfg)
         else:

@@ -17,7 +17,7 @@ import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 
-SIGNALS = (signal.SIGINT, signal.SIGTERM)
+from msgs_adapter.signals import STOP_SIGNALS, note_stops, restore
 
 
 def _interrupt(signum: int, _frame: object) -> None:
@@ -27,31 +27,34 @@ def _interrupt(signum: int, _frame: object) -> None:
 @contextmanager
 def stop_on_signals() -> Iterator[None]:
     """Within the block, SIGINT and SIGTERM raise KeyboardInterrupt; the old handlers after it."""
-    previous = {sig: signal.signal(sig, _interrupt) for sig in SIGNALS}
+    previous = {sig: signal.signal(sig, _interrupt) for sig in STOP_SIGNALS}
     try:
         yield
     finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+        restore(previous)
 
 
 @contextmanager
 def uninterrupted() -> Iterator[None]:
-    """Within the block SIGINT and SIGTERM wait; after it, the first one caught is raised again,
-    to the handler it would have met (KeyboardInterrupt under ``stop_on_signals``). Only the
-    main thread can swap handlers, and only Python-installed ones are swapped: elsewhere the
-    block runs unguarded. (A ROS node needs none: it stops between callbacks, node_main.)"""
-    if threading.current_thread() is not threading.main_thread() or \
-            any(signal.getsignal(sig) is None for sig in SIGNALS):
+    """Within the block SIGINT and SIGTERM wait, unless ignored; after it, the first one caught
+    is raised again, to the handler it would have met (KeyboardInterrupt under
+    ``stop_on_signals``). A second one within it stops at once; an error in the block after a
+    stop is reported as the stop it likely follows from. Only the main thread can swap
+    handlers, and only Python-installed ones are swapped: elsewhere the block runs unguarded.
+    (A ROS node needs none: it stops between callbacks, node_main.)"""
+    handlers = {sig: signal.getsignal(sig) for sig in STOP_SIGNALS}
+    if threading.current_thread() is not threading.main_thread() or None in handlers.values():
         yield
         return
-    held: list[int] = []
-    previous = {sig: signal.signal(sig, lambda signum, _frame: held.append(signum)) for sig in SIGNALS}
+    held, previous = note_stops(tuple(sig for sig, h in handlers.items() if h is not signal.SIG_IGN))
     try:
         yield
+    except Exception as err:
+        if held:
+            raise KeyboardInterrupt(signal.Signals(held[0]).name) from err
+        raise
     finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+        restore(previous)
     if held:
         signal.raise_signal(held[0])
 

@@ -26,6 +26,7 @@ from fednpg.simulate import build, latest_resume_point, point_round, run_round, 
 from fednpg_agent_node import state_io
 from fednpg_agent_node.state_io import StateError
 from fednpg_server_node import checkpoint
+from fednpg_server_node.run_log import server_lock
 from fednpg_server_node.server import FedServer
 
 SMALL = {"env": "Swimmer-v4", "agents": 2, "steps": 300, "hidden": [16, 16], "keep_checkpoints": 0}
@@ -250,3 +251,20 @@ def test_a_run_directory_in_use_is_refused_in_one_line(tmp_path, capsys):
     with run_dir_lock(run):  # a resume that would extend it changes nothing either
         assert main(["simulate", "--resume", "--out", str(run), "--iterations", "3", "--quiet"]) == 2
     assert (run / "config.yaml").read_text() == config
+    with server_lock(run):  # a server node started by hand in it: the simulator is its server too
+        assert main(["simulate", "--resume", "--out", str(run), "--iterations", "3", "--quiet"]) == 2
+        assert f"{run} has another server writing its metrics and checkpoints" in capsys.readouterr().err
+    assert (run / "config.yaml").read_text() == config
+
+
+def test_a_lock_file_planted_as_a_symlink_is_refused_and_its_target_kept(tmp_path, capsys):
+    """The lock is opened without following links or truncating: a link to another file
+    neither empties it nor takes the run."""
+    run, target = tmp_path / "run", tmp_path / "precious.txt"
+    run.mkdir()
+    target.write_text("keep me")
+    (run / ".lock").symlink_to(target)
+    assert main(["simulate", "--out", str(run), "--iterations", "2", "--steps", "64", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"cannot open the lock file {run / '.lock'}" in err, err
+    assert target.read_text() == "keep me"

@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -139,7 +140,7 @@ def test_an_agent_back_after_missed_rounds_catches_up_its_dual_steps(tmp_path):
     back = [int(r["round"]) for r in rows if r["participants"] == "3" and int(r["round"]) > gone + 2]
     assert back and back[-1] == cfg.iterations, [(r["round"], r["participants"]) for r in rows]
     assert "missed broadcasts since round" in (out / "logs" / "server.log").read_text()
-    for twin, line in (("server_twin", f"fednpg_server: error: run_dir {out.resolve()} has another fednpg server"),
+    for twin, line in (("server_twin", f"fednpg_server: error: {out.resolve()} has another server writing its"),
                        ("agent_0_twin", "fednpg_agent: error: agent 0 has another node writing its state to ")):
         log = (out / "logs" / f"{twin}.log").read_text()
         assert fed.procs[twin].returncode == 2 and "Traceback" not in log, log
@@ -208,17 +209,23 @@ def test_ctrl_c_tears_everything_down(tmp_path, sig):
 SAVER = """
 import os, signal, sys, time
 from rclpy.node import Node
+from std_msgs.msg import String
 from msgs_adapter.node_main import run_node
 
 class Saver(Node):
     def __init__(self):
         super().__init__("saver")
         self.done = False
+        self.pub = self.create_publisher(String, "saver", 10)
         self.create_timer(0.05, self.save)
 
     def save(self):
         os.kill(os.getpid(), signal.SIGINT)
+        if sys.argv[1] == "stuck":
+            os.kill(os.getpid(), signal.SIGTERM)  # asked twice
+            time.sleep(30)
         time.sleep(0.5)  # what a checkpoint write would be doing
+        self.pub.publish(String(data="reply"))  # and the reply after it: the context is still up
         print("written", flush=True)
 
 sys.exit(run_node(Saver, "saver"))
@@ -227,14 +234,26 @@ sys.exit(run_node(Saver, "saver"))
 
 @pytest.mark.parametrize("start", [signal.default_int_handler, signal.SIG_IGN], ids=["sigint", "sigint-ignored"])
 def test_a_node_stopped_while_it_saves_finishes_the_file_first(tmp_path, start):
-    """A stop signal in the middle of a callback (a checkpoint write) lets it end, then stops
-    the node: exit 130, no traceback; also with SIGINT ignored at start, as in a shell's
-    background job (before: KeyboardInterrupt mid-write, or exit 0)."""
+    """A stop signal in the middle of a callback (a checkpoint write, then a reply) lets it
+    end, then stops the node: exit 130, no traceback; also with SIGINT ignored at start, as in
+    a shell's background job (before: KeyboardInterrupt mid-write, or exit 0; with rclpy's
+    handlers on, the context closed under the callback and its publish failed)."""
     (tmp_path / "saver.py").write_text(SAVER)
-    proc = subprocess.run([sys.executable, str(tmp_path / "saver.py")], env=ros_env(fresh_domain()), timeout=60,
-                          capture_output=True, text=True, preexec_fn=lambda: signal.signal(signal.SIGINT, start))
+    proc = subprocess.run([sys.executable, str(tmp_path / "saver.py"), "save"], env=ros_env(fresh_domain()),
+                          timeout=60, capture_output=True, text=True,
+                          preexec_fn=lambda: signal.signal(signal.SIGINT, start))
     assert proc.returncode == 130 and proc.stdout == "written\n", (proc.stdout, proc.stderr)
-    assert "Traceback" not in proc.stderr, proc.stderr
+    assert proc.stderr == "", proc.stderr
+
+
+def test_a_node_asked_twice_stops_inside_a_long_callback(tmp_path):
+    """A node stuck in a callback still stops when signalled a second time (exit 130, at once)."""
+    (tmp_path / "saver.py").write_text(SAVER)
+    start = time.monotonic()
+    proc = subprocess.run([sys.executable, str(tmp_path / "saver.py"), "stuck"], env=ros_env(fresh_domain()),
+                          timeout=60, capture_output=True, text=True)
+    assert proc.returncode == 130 and proc.stdout == "" and "Traceback" not in proc.stderr, (proc.stdout, proc.stderr)
+    assert time.monotonic() - start < 20  # not the callback's 30 s
 
 
 def test_teardown_removes_its_own_shm_files_and_nobody_elses(tmp_path, monkeypatch):

@@ -11,28 +11,54 @@ import pytest
 from fednpg.stopping import stop_on_signals, uninterrupted
 
 
+def _kill(sig: int) -> None:
+    os.kill(os.getpid(), sig)
+
+
 def test_a_stop_signal_within_a_write_takes_effect_after_it():
     written = []
     with stop_on_signals():
         interrupt = signal.getsignal(signal.SIGTERM)
         with pytest.raises(KeyboardInterrupt, match="SIGTERM"):
             with uninterrupted():
-                os.kill(os.getpid(), signal.SIGTERM)
+                _kill(signal.SIGTERM)
                 with uninterrupted():  # nested: held to the outer block's end
-                    os.kill(os.getpid(), signal.SIGINT)  # a second one changes nothing: the first is raised
+                    written.append("inner")
                 written.append("whole")
         assert [signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)] == [interrupt, interrupt]
         with uninterrupted():  # no signal: nothing raised
             written.append("again")
-    assert written == ["whole", "again"]
+    assert written == ["inner", "whole", "again"]
 
 
-def test_a_signal_ignored_before_stays_ignored_after():
-    """A pool worker ignores SIGINT (its parent stops it): the held signal is not made fatal."""
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        with uninterrupted():
-            os.kill(os.getpid(), signal.SIGINT)
+def test_a_second_signal_stops_at_once_and_an_error_after_a_stop_is_the_stop():
+    """Asked twice, a stuck write still stops; a write that fails after the stop (its worker
+    processes got the signal too) ends as the stop, not as a traceback."""
+    written = []
+    with stop_on_signals():
+        with pytest.raises(KeyboardInterrupt, match="SIGINT"):
+            with uninterrupted():
+                _kill(signal.SIGTERM)
+                _kill(signal.SIGINT)
+                written.append("never")
+        with pytest.raises(KeyboardInterrupt, match="SIGTERM") as stop:
+            with uninterrupted():
+                _kill(signal.SIGTERM)
+                raise EOFError("worker gone")
+        assert isinstance(stop.value.__cause__, EOFError)
+    assert written == []
+
+
+def test_a_signal_ignored_before_stays_ignored():
+    """A SIGINT ignored (a shell's background job) is not held, nor raised, nor counted: the
+    SIGTERM after it is a first signal, raised after the block."""
+    written = []
+    with stop_on_signals():
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        with pytest.raises(KeyboardInterrupt, match="SIGTERM"):
+            with uninterrupted():
+                _kill(signal.SIGINT)
+                _kill(signal.SIGTERM)
+                written.append("whole")
         assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
-    finally:
-        signal.signal(signal.SIGINT, previous)
+    assert written == ["whole"]

@@ -27,7 +27,6 @@ from std_msgs.msg import Float64MultiArray, String  # noqa: E402
 from msgs_adapter import qos, registration  # noqa: E402
 from msgs_adapter.checks import ConfigError, ParamDoc, positive  # noqa: E402
 from msgs_adapter.codec import from_cdr, to_msg  # noqa: E402
-from msgs_adapter.dir_lock import hold  # noqa: E402
 from msgs_adapter.envelope import EnvelopeError  # noqa: E402
 from msgs_adapter.node_main import SHARED_PARAMS, guarded, keys, run_node, subscriber_nodes  # noqa: E402
 from msgs_adapter.params import declare, refuse_changes  # noqa: E402
@@ -39,7 +38,7 @@ from msgs_adapter.throttle import RateLimitedLog  # noqa: E402
 from . import checkpoint  # noqa: E402
 from .live import live_view  # noqa: E402
 from .config import SERVER_DOCS, ServerConfig  # noqa: E402
-from .run_log import Progress, RunRecorder  # noqa: E402
+from .run_log import Progress, RunRecorder, server_lock  # noqa: E402
 from .server import FedServer, RoundResult  # noqa: E402
 
 SERVER_FIELDS = [f.name for f in dataclasses.fields(ServerConfig)]  # each one a parameter
@@ -82,9 +81,7 @@ class ServerNode(Node):
             raise ConfigError(f"quorum_timeout_s must be non-negative (0: wait for ever), got {p['quorum_timeout_s']}")
         self.quorum_timeout = p["quorum_timeout_s"]
         self.run_dir = Path(p["run_dir"])
-        self.run_dir.mkdir(parents=True, exist_ok=True)
-        self.lock = hold(self.run_dir / ".server.lock", f"run_dir {self.run_dir} has another fednpg server "
-                         f"(it holds {self.run_dir / '.server.lock'}): stop it, or give this one another run_dir")
+        self.lock = server_lock(self.run_dir)
         self.recorder_node = p["recorder_node"]
         ck = Path(p["checkpoint"]) if p["checkpoint"] else checkpoint.latest(self.run_dir / "checkpoints")
         if ck is None:

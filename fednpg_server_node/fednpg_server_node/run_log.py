@@ -10,8 +10,11 @@ import math
 import sys
 import time
 from pathlib import Path
+from typing import IO
 
 import numpy as np
+
+from msgs_adapter.dir_lock import hold
 
 from . import checkpoint
 from .server import FedServer, RoundResult
@@ -37,6 +40,19 @@ def parse_rows(text: str) -> tuple[list[str], list[dict]]:
     reader = csv.DictReader(io.StringIO(text[:text.rfind("\n") + 1]))
     rows = [r for r in reader if None not in r.values() and None not in r]
     return list(reader.fieldnames or []), rows
+
+
+SERVER_LOCK = ".server.lock"
+
+
+def server_lock(run_dir: Path) -> IO[str]:
+    """Held by the one process that writes ``run_dir``'s metrics.csv and checkpoints: a server
+    node, or the simulator (the server of its in-process federation). A second would rewrite
+    metrics.csv under the first, whose rows would then go to an unlinked file."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    return hold(run_dir / SERVER_LOCK, f"{run_dir} has another server writing its metrics and checkpoints (it "
+                                       f"holds {run_dir / SERVER_LOCK}): stop it, or give this one another run "
+                                       f"directory")
 
 
 class RunRecorder:

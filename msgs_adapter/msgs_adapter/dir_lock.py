@@ -5,6 +5,7 @@ writes anything."""
 from __future__ import annotations
 
 import fcntl
+import os
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -16,8 +17,13 @@ from .checks import ConfigError
 def hold(lock_path: Path, busy: str) -> IO[str]:
     """An open file holding an flock on ``lock_path`` while it stays open (here or in a child
     it is passed to), or ConfigError(``busy``) if another process holds it. A node keeps it
-    for its life; the kernel closes it at exit."""
-    lock = open(lock_path, "w")
+    for its life; the kernel closes it at exit. Opened without following a symlink and
+    without truncating, owner-only: a planted link cannot make it empty another file."""
+    try:
+        fd = os.open(lock_path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC, 0o600)
+    except OSError as err:
+        raise ConfigError(f"cannot open the lock file {lock_path}: {err.strerror}") from None
+    lock = os.fdopen(fd, "r+")
     try:
         fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:

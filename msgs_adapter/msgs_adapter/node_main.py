@@ -3,7 +3,7 @@
 A node class sets ``self.done = True`` when its work is over, and ``self.failure`` to a
 one-line reason if it must stop on an error; ``close()``, if it has one, runs after a normal
 finish (e.g. to wait until its last samples are acknowledged). Exit codes: 0 done, 2 bad
-configuration or failure (one line on stderr), 130 Ctrl-C / shutdown.
+configuration or failure (one line on stderr), 130 stopped by a signal (SIGINT, SIGTERM) or a shutdown.
 """
 from __future__ import annotations
 
@@ -17,10 +17,12 @@ import rclpy
 from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 
 from . import qos
 from .checks import ConfigError, ParamDoc
 from .params import Spec
+from .signals import note_stops, restore
 from .signing import Signer, Verifier
 
 # the parameters every fednpg node declares
@@ -46,8 +48,12 @@ def subscriber_nodes(node: Node, topic: str) -> Counter:
 
 def run_node(make_node: Callable[[], Node], prog: str, argv: list[str] | None = None,
              errors: tuple[type[BaseException], ...] = (), poll_s: float = 0.1) -> int:
-    stops = stop_between_callbacks()
-    rclpy.init(args=argv if argv is not None else sys.argv)
+    """A stop signal ends the spin loop between callbacks (exit 130): never inside one, so a
+    checkpoint, a metrics row or a reply is never cut short, and rclpy's context stays up for
+    the callback to finish (rclpy's own handlers, which shut it down at once, are off). A
+    second signal stops at once, in a long callback too."""
+    stops, previous = note_stops()
+    rclpy.init(args=argv if argv is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
     code, node = 0, None
     try:
         node = make_node()
@@ -61,31 +67,20 @@ def run_node(make_node: Callable[[], Node], prog: str, argv: list[str] | None = 
             node.close()
     except (KeyboardInterrupt, ExternalShutdownException):
         code = 130
-    except (ConfigError, InvalidParameterTypeException, *errors) as err:
-        print(f"{prog}: error: {err}", file=sys.stderr)
-        code = 2
-    except Exception:
-        if not stops:
+    except Exception as err:
+        if stops:
+            code = 130  # stopped while starting or closing: whatever failed after the stop
+        elif isinstance(err, (ConfigError, InvalidParameterTypeException, *errors)):
+            print(f"{prog}: error: {err}", file=sys.stderr)
+            code = 2
+        else:
             raise
-        code = 130  # stopped while starting: whatever the closed context cut short
     finally:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+        restore(previous)
     return code
-
-
-def stop_between_callbacks() -> list[int]:
-    """Before rclpy.init: SIGINT and SIGTERM only noted (in the list returned), so a node stops
-    at its next spin, never inside a callback, and a checkpoint or a metrics row is never cut
-    short (Python's default SIGINT handler raised KeyboardInterrupt wherever the node was).
-    rclpy.init installs its handlers over these, passes each signal on to them and wakes the
-    spin. A stop exits 130 (it used to exit 0, as if the work were done, whenever Python's
-    handler did not raise: SIGTERM, or SIGINT ignored at start as in a shell's background job)."""
-    stops: list[int] = []
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda signum, _frame: stops.append(signum))
-    return stops
 
 
 def guarded(callback: Callable) -> Callable:

@@ -30,7 +30,6 @@ from __future__ import annotations
 import argparse
 import importlib
 import re
-import signal
 import sys
 import time
 
@@ -47,6 +46,7 @@ from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, Qo
 from msgs_adapter import qos  # noqa: E402
 from msgs_adapter.names import RECORDER  # noqa: E402
 from msgs_adapter.round_numbers import ROUND_NUMBERS, number_topic  # noqa: E402
+from msgs_adapter.signals import note_stops  # noqa: E402
 from msgs_adapter.telemetry import DIAGNOSTICS_TOPIC  # noqa: E402
 from msgs_adapter.mcap_io import VECTOR_TYPE, BagWriter, LogError, Topic, cdr_layout, type_hash  # noqa: E402
 
@@ -199,9 +199,7 @@ def spin_until_signalled(node: Recorder, idle_s: float = 0.5) -> None:
     """Spin until SIGINT/SIGTERM, then drain: keep writing what the DDS readers already
     hold (acknowledged to the publishers, so lost otherwise) until ``idle_s`` passes
     without a message. A second signal stops at once."""
-    signals: list[int] = []
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda signum, _frame: signals.append(signum))
+    signals, _ = note_stops(escalate=False)  # the second one ends the drain, not the file
     while not signals:
         rclpy.spin_once(node, timeout_sec=0.2)
     seen, last = node.count, time.monotonic()

@@ -1,0 +1,29 @@
+"""Stop signals noted rather than acted on, so that a process stops where it chooses: a node
+between callbacks, the recorder after its drain, the simulator after a round's files. Python's
+default SIGINT handler raises KeyboardInterrupt wherever the process is, a file half-written
+included; SIGTERM's default kills it without its ``finally`` blocks."""
+from __future__ import annotations
+
+import signal
+from typing import Any
+
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+def note_stops(signals: tuple[int, ...] = STOP_SIGNALS, escalate: bool = True) -> tuple[list[int], dict[int, Any]]:
+    """Handlers that append each of ``signals`` to the list returned, with the handlers they
+    replaced. With ``escalate`` a second signal raises KeyboardInterrupt there and then, so a
+    process stuck in a long step still stops when asked twice. Main thread only (Python's rule)."""
+    noted: list[int] = []
+
+    def note(signum: int, _frame: object) -> None:
+        noted.append(signum)
+        if escalate and len(noted) > 1:
+            raise KeyboardInterrupt(signal.Signals(signum).name)
+    return noted, {sig: signal.signal(sig, note) for sig in signals}
+
+
+def restore(previous: dict[int, Any]) -> None:
+    """Put back the handlers ``note_stops`` replaced."""
+    for sig, handler in previous.items():
+        signal.signal(sig, handler)
