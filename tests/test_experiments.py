@@ -136,7 +136,7 @@ def test_time_left_at_measured_rates_bounds_the_groups_with_no_complete_run():
     assert lines[0] == ("measured, complete runs' core time against the model: Swimmer admm 1.50x (3 runs), "
                         "Swimmer fednpg-cg 2.00x (1 run)")
     assert lines[1].startswith("  at those rates: 0:35:50 single-core, 0:19:10 wall at --jobs 2; 95% of the estimate")
-    assert lines[2] == ("  with those groups at their algorithm's measured range (Hopper admm 1.50x-1.50x, "
+    assert lines[2] == ("  with those groups at their algorithm's measured range (Hopper admm 1.50x, "
                         "Hopper fedppo 1.50x-2.00x): 0:27:30-0:33:20 wall at --jobs 2")
     assert len(xr.at_measured_rates(todo[:1], [100.0], [1], rates, 0, 2)) == 2  # all measured: no range
     assert xr.at_measured_rates(todo, [100.0, 1000.0, 1000.0], [1, 1, 1], {}, 0, 2) == []

@@ -752,7 +752,7 @@ def at_measured_rates(todo: list[Run], costs: list[float], spread: list[int],
     if unmeasured > 0:
         bounds = {g: _algorithm_range(g, ratio) for g in sorted(set(groups) - ratio.keys())}
         lines.append("  with those groups at their algorithm's measured range (" + ", ".join(
-            f"{g} {lo:.2f}x-{hi:.2f}x" for g, (lo, hi) in bounds.items()) + "): "
+            f"{g} {lo:.2f}x" + (f"-{hi:.2f}x" if hi > lo else "") for g, (lo, hi) in bounds.items()) + "): "
             f"{clock(wall({g: lo for g, (lo, _) in bounds.items()}))}-"
             f"{clock(wall({g: hi for g, (_, hi) in bounds.items()}))} wall at --jobs {jobs}")
     return lines
