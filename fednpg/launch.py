@@ -129,7 +129,7 @@ class Federation:
         return [n for n, p in self.procs.items() if p.poll() is None]
 
     def stop(self, names: list[str] | None = None, grace_s: float = 10.0) -> None:
-        """SIGINT (rclpy shuts down cleanly), then SIGKILL whatever is left."""
+        """SIGINT (a node stops after its callback, node_main), then SIGKILL whatever is left."""
         targets = [self.procs[n] for n in (names or list(self.procs)) if self.procs[n].poll() is None]
         self.shm.note()  # the last look at what they own before they go
         for p in targets:

@@ -38,9 +38,10 @@ def stop_on_signals() -> Iterator[None]:
 def uninterrupted() -> Iterator[None]:
     """Within the block SIGINT and SIGTERM wait, unless ignored; after it, the first one caught
     is raised again, to the handler it would have met (KeyboardInterrupt under
-    ``stop_on_signals``). A second one within it stops at once; an error in the block after a
-    stop is reported as the stop it likely follows from. Only the main thread can swap
-    handlers, and only Python-installed ones are swapped: elsewhere the block runs unguarded.
+    ``stop_on_signals``). Asked again within it (``note_stops``) it stops at once; a broken
+    pipe to the worker processes after a stop (they got it too) is reported as the stop. Only
+    the main thread can swap handlers, and only Python-installed ones are swapped: elsewhere
+    the block runs unguarded.
     (A ROS node needs none: it stops between callbacks, node_main.)"""
     handlers = {sig: signal.getsignal(sig) for sig in STOP_SIGNALS}
     if threading.current_thread() is not threading.main_thread() or None in handlers.values():
@@ -49,7 +50,7 @@ def uninterrupted() -> Iterator[None]:
     held, previous = note_stops(tuple(sig for sig, h in handlers.items() if h is not signal.SIG_IGN))
     try:
         yield
-    except Exception as err:
+    except (EOFError, BrokenPipeError, ConnectionResetError) as err:
         if held:
             raise KeyboardInterrupt(signal.Signals(held[0]).name) from err
         raise

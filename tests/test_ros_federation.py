@@ -222,7 +222,8 @@ class Saver(Node):
     def save(self):
         os.kill(os.getpid(), signal.SIGINT)
         if sys.argv[1] == "stuck":
-            os.kill(os.getpid(), signal.SIGTERM)  # asked twice
+            time.sleep(1.5)
+            os.kill(os.getpid(), signal.SIGTERM)  # asked again
             time.sleep(30)
         time.sleep(0.5)  # what a checkpoint write would be doing
         self.pub.publish(String(data="reply"))  # and the reply after it: the context is still up

@@ -63,6 +63,7 @@ def test_a_fresh_clone_resumes_the_staged_runs_where_they_stood(tmp_path, repo):
     assert stage_results.main([]) == 0
     assert checkpoints_tracked(repo, "done") == set()
     assert checkpoints_tracked(repo, "going") == point(4)
+    assert not [f for f in git(repo, "ls-files", "--cached").split() if f.endswith(".lock")]  # locks stay local
     git(repo, "commit", "-q", "-m", "4 of 10")
 
     # on to round 8; the runner rotates the staged point away, and a plain `git add -A` keeps it

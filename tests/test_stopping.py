@@ -5,10 +5,12 @@ from __future__ import annotations
 
 import os
 import signal
+import time
 
 import pytest
 
 from fednpg.stopping import stop_on_signals, uninterrupted
+from msgs_adapter import signals
 
 
 def _kill(sig: int) -> None:
@@ -31,22 +33,34 @@ def test_a_stop_signal_within_a_write_takes_effect_after_it():
     assert written == ["inner", "whole", "again"]
 
 
-def test_a_second_signal_stops_at_once_and_an_error_after_a_stop_is_the_stop():
-    """Asked twice, a stuck write still stops; a write that fails after the stop (its worker
-    processes got the signal too) ends as the stop, not as a traceback."""
+def test_asked_again_it_stops_at_once_and_a_broken_pipe_after_a_stop_is_the_stop(monkeypatch):
+    """Asked twice, a stuck write still stops; the same stop delivered twice at once (Ctrl-C
+    reaches the runner and its run, and the runner passes it on) is one stop. A write that
+    fails after the stop (its worker processes got the signal too) ends as the stop."""
+    monkeypatch.setattr(signals, "ASKED_AGAIN_S", 0.05)
     written = []
     with stop_on_signals():
         with pytest.raises(KeyboardInterrupt, match="SIGINT"):
             with uninterrupted():
                 _kill(signal.SIGTERM)
+                time.sleep(0.1)
                 _kill(signal.SIGINT)
                 written.append("never")
+        with pytest.raises(KeyboardInterrupt, match="SIGINT"):
+            with uninterrupted():
+                _kill(signal.SIGINT)
+                _kill(signal.SIGTERM)  # at once: the same stop
+                written.append("whole")
         with pytest.raises(KeyboardInterrupt, match="SIGTERM") as stop:
             with uninterrupted():
                 _kill(signal.SIGTERM)
                 raise EOFError("worker gone")
         assert isinstance(stop.value.__cause__, EOFError)
-    assert written == []
+        with pytest.raises(OSError, match="No space"):  # a fault of its own is not hidden by a stop
+            with uninterrupted():
+                _kill(signal.SIGTERM)
+                raise OSError(28, "No space left on device")
+    assert written == ["whole"]
 
 
 def test_a_signal_ignored_before_stays_ignored():

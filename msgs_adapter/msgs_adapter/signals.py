@@ -5,20 +5,29 @@ included; SIGTERM's default kills it without its ``finally`` blocks."""
 from __future__ import annotations
 
 import signal
+import time
 from typing import Any
 
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
+ASKED_AGAIN_S = 1.0  # a second signal this long after the first is someone asking again
+
+
 def note_stops(signals: tuple[int, ...] = STOP_SIGNALS, escalate: bool = True) -> tuple[list[int], dict[int, Any]]:
     """Handlers that append each of ``signals`` to the list returned, with the handlers they
-    replaced. With ``escalate`` a second signal raises KeyboardInterrupt there and then, so a
-    process stuck in a long step still stops when asked twice. Main thread only (Python's rule)."""
+    replaced. With ``escalate`` a signal ASKED_AGAIN_S or more after the first raises
+    KeyboardInterrupt there and then, so a process stuck in a long step still stops when asked
+    twice; one sooner is the same stop delivered twice (Ctrl-C reaches a whole process group,
+    and a parent then passes it on; a service manager signals every process, then the
+    launcher does) and only noted. Main thread only (Python's rule)."""
     noted: list[int] = []
+    first: list[float] = []
 
     def note(signum: int, _frame: object) -> None:
         noted.append(signum)
-        if escalate and len(noted) > 1:
+        first.append(time.monotonic())
+        if escalate and first[-1] - first[0] >= ASKED_AGAIN_S:
             raise KeyboardInterrupt(signal.Signals(signum).name)
     return noted, {sig: signal.signal(sig, note) for sig in signals}
 

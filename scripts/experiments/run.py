@@ -69,7 +69,7 @@ from fednpg.pool import usable_cpus
 from fednpg.runs import export_dir, read_config, rounds_done, run_dir_lock, version_drift
 from fednpg.simulate import latest_resume_point, point_round
 from fednpg.stopping import die_with_parent, stop_on_signals
-from fednpg_server_node.run_log import complete_rows
+from fednpg_server_node.run_log import complete_rows, server_lock
 from msgs_adapter.checks import ConfigError
 from msgs_adapter.dir_lock import exclusive
 
@@ -488,7 +488,8 @@ def execute(todo: list[Run], jobs: int, root: Path, on_finished: Callable[[Run],
             while queue and len(running) < jobs:
                 run = queue.pop(0)
                 if run.path.exists() and not resumable(run):
-                    with run_dir_lock(run.path):  # refused, not removed, while a stray process writes it
+                    with run_dir_lock(run.path), server_lock(run.path):  # refused, not removed, while a stray
+                        # process (a simulator, or a server node started by hand) writes it
                         shutil.rmtree(run.path)  # stopped before its first resume point: start again
                 cfile, log = config_file(run.path), log_file(run.path)
                 cfile.parent.mkdir(parents=True, exist_ok=True)
