@@ -56,3 +56,5 @@ versions:
 launches:
 - round: 0
   workers: 1
+- round: 330
+  workers: 1
