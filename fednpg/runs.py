@@ -22,7 +22,6 @@ from .config import RunConfig, from_saved, load_yaml, versions
 def run_dir_lock(out: Path) -> AbstractContextManager[int]:
     """Hold the run directory ``out`` (creating it): two simulators or launchers in one
     directory, say a runner started twice, would interleave two runs' metrics and resume points."""
-    out.mkdir(parents=True, exist_ok=True)
     return exclusive(out / ".lock", f"{out} is in use by another fednpg process (it holds {out / '.lock'}): "
                                     f"wait for it to end or stop it")
 

@@ -90,7 +90,6 @@ class AgentNode(Node):
         self.throttled = RateLimitedLog(self.get_logger().warning)
         self.ring = StateRing(Path(p["state_dir"]) / f"agent_{agent_id}") if p["state_dir"] else None
         if self.ring is not None:  # two nodes of one agent would write over each other's resume points
-            self.ring.dir.mkdir(parents=True, exist_ok=True)
             self.lock = hold(self.ring.dir / ".lock", f"agent {agent_id} has another node writing its state to "
                              f"{self.ring.dir} (it holds .lock there): stop it, or give this one another state_dir")
         self.restored = self.ring is None  # with a ring: restore (or not) at the first broadcast

@@ -49,7 +49,6 @@ def server_lock(run_dir: Path) -> IO[str]:
     """Held by the one process that writes ``run_dir``'s metrics.csv and checkpoints: a server
     node, or the simulator (the server of its in-process federation). A second would rewrite
     metrics.csv under the first, whose rows would then go to an unlinked file."""
-    run_dir.mkdir(parents=True, exist_ok=True)
     return hold(run_dir / SERVER_LOCK, f"{run_dir} has another server writing its metrics and checkpoints (it "
                                        f"holds {run_dir / SERVER_LOCK}): stop it, or give this one another run "
                                        f"directory")

@@ -17,8 +17,10 @@ from .checks import ConfigError
 def hold(lock_path: Path, busy: str) -> IO[str]:
     """An open file holding an flock on ``lock_path`` while it stays open (here or in a child
     it is passed to), or ConfigError(``busy``) if another process holds it. A node keeps it
-    for its life; the kernel closes it at exit. Opened without following a symlink and
-    without truncating, owner-only: a planted link cannot make it empty another file."""
+    for its life; the kernel closes it at exit. Its directory is created if need be. Opened
+    without following a symlink and without truncating, owner-only: a planted link cannot make
+    it empty another file."""
+    lock_path.parent.mkdir(parents=True, exist_ok=True)
     try:
         fd = os.open(lock_path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC, 0o600)
     except OSError as err:

@@ -50,8 +50,8 @@ def run_node(make_node: Callable[[], Node], prog: str, argv: list[str] | None = 
              errors: tuple[type[BaseException], ...] = (), poll_s: float = 0.1) -> int:
     """A stop signal ends the spin loop between callbacks (exit 130): never inside one, so a
     checkpoint, a metrics row or a reply is never cut short, and rclpy's context stays up for
-    the callback to finish (rclpy's own handlers, which shut it down at once, are off). A
-    second signal stops at once, in a long callback too."""
+    the callback to finish (rclpy's own handlers, which shut it down at once, are off). Asked
+    again a second or more later (``note_stops``), it stops at once, in a long callback too."""
     stops, previous = note_stops()
     rclpy.init(args=argv if argv is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
     code, node = 0, None

@@ -22,12 +22,13 @@ def note_stops(signals: tuple[int, ...] = STOP_SIGNALS, escalate: bool = True) -
     and a parent then passes it on; a service manager signals every process, then the
     launcher does) and only noted. Main thread only (Python's rule)."""
     noted: list[int] = []
-    first: list[float] = []
+    first = [0.0]  # when the first came
 
     def note(signum: int, _frame: object) -> None:
+        if not noted:
+            first[0] = time.monotonic()
         noted.append(signum)
-        first.append(time.monotonic())
-        if escalate and first[-1] - first[0] >= ASKED_AGAIN_S:
+        if escalate and time.monotonic() - first[0] >= ASKED_AGAIN_S:
             raise KeyboardInterrupt(signal.Signals(signum).name)
     return noted, {sig: signal.signal(sig, note) for sig in signals}
 

@@ -781,7 +781,6 @@ def main(argv: list[str] | None = None) -> int:
         print_plan(chosen, runs, todo, args.jobs, args.dry_run, args.workers)
         if args.dry_run:
             return 0
-        root.mkdir(parents=True, exist_ok=True)
         with exclusive(root / ".lock", f"another run.py is working in {root}"), \
                 stop_on_signals():  # kill (SIGTERM) stops its runs too, as Ctrl-C does
             return _run(chosen, runs, todo, args.jobs, root, args.workers)
