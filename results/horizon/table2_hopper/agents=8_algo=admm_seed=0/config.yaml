@@ -58,3 +58,5 @@ launches:
   workers: 1
 - round: 330
   workers: 1
+- round: 490
+  workers: 1
