@@ -137,7 +137,7 @@ def test_time_left_at_measured_rates_bounds_the_groups_with_no_complete_run():
                         "Swimmer fednpg-cg 2.00x (1 run)")
     assert lines[1].startswith("  at those rates: 0:35:50 single-core, 0:19:10 wall at --jobs 2; 95% of the estimate")
     assert lines[2] == ("  with those groups at their algorithm's measured range (Hopper admm 1.50x, "
-                        "Hopper fedppo 1.50x-2.00x): 0:27:30-0:33:20 wall at --jobs 2")
+                        "Hopper fedppo 1.50x-2.00x, every group's: none of its own): 0:27:30-0:33:20 wall at --jobs 2")
     assert len(xr.at_measured_rates(todo[:1], [100.0], [1], rates, 0, 2)) == 2  # all measured: no range
     assert xr.at_measured_rates(todo, [100.0, 1000.0, 1000.0], [1, 1, 1], {}, 0, 2) == []
 
@@ -227,6 +227,8 @@ def test_smallest_experiment_runs_resumes_and_restarts_a_broken_run(tmp_path, ca
     out = capsys.readouterr().out
     assert f"against the model: Swimmer admm {ratio:.2f}x (1 run); 1 complete run(s) without a usable " in out
     assert "0% of the estimate is of groups with no complete run" in out
+    assert xr.main(["fig3_humanoid", *argv[1:], "--dry-run"]) == 0  # another task's plan: every experiment's rates
+    assert f"against the model: Swimmer admm {ratio:.2f}x (1 run)" in capsys.readouterr().out
     damaged.write_text(good)
     assert xr.main(argv) == 0
     out = capsys.readouterr().out

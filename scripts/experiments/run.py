@@ -723,7 +723,7 @@ def print_plan(chosen: list[Experiment], runs: dict[str, list[Run]], todo: list[
     spread = [min(w, r.cfg.server.selected_count(r.cfg.agents)) for r in todo]  # a run's agents over its workers
     print(f"total: {len(todo)} runs to run, est. {clock(sum(costs))} single-core, "
           f"{clock(makespan_s([c / k for c, k in zip(costs, spread)], jobs))} wall at --jobs {jobs}", flush=True)
-    rates, unusable = measured_rates(unique_runs(runs, [e.name for e in chosen]))
+    rates, unusable = measured_rates(unique_runs(runs, list(runs)))  # every experiment's: a rate travels
     for line in at_measured_rates(todo, costs, spread, rates, unusable, jobs):
         print(line, flush=True)
 
@@ -753,17 +753,18 @@ def at_measured_rates(todo: list[Run], costs: list[float], spread: list[int],
     if unmeasured > 0:
         bounds = {g: _algorithm_range(g, ratio) for g in sorted(set(groups) - ratio.keys())}
         lines.append("  with those groups at their algorithm's measured range (" + ", ".join(
-            f"{g} {lo:.2f}x" + (f"-{hi:.2f}x" if hi > lo else "") for g, (lo, hi) in bounds.items()) + "): "
-            f"{clock(wall({g: lo for g, (lo, _) in bounds.items()}))}-"
-            f"{clock(wall({g: hi for g, (_, hi) in bounds.items()}))} wall at --jobs {jobs}")
+            f"{g} {lo:.2f}x" + (f"-{hi:.2f}x" if hi > lo else "") + ("" if own else ", every group's: none of its own")
+            for g, (lo, hi, own) in bounds.items()) + "): "
+            f"{clock(wall({g: lo for g, (lo, _, _) in bounds.items()}))}-"
+            f"{clock(wall({g: hi for g, (_, hi, _) in bounds.items()}))} wall at --jobs {jobs}")
     return lines
 
 
-def _algorithm_range(group: str, ratio: dict[str, float]) -> tuple[float, float]:
-    """The lowest and highest measured rate of ``group``'s algorithm on other tasks; of every
-    measured group if that algorithm has none."""
-    same = [x for g, x in ratio.items() if g.split(" ", 1)[1] == group.split(" ", 1)[1]] or list(ratio.values())
-    return min(same), max(same)
+def _algorithm_range(group: str, ratio: dict[str, float]) -> tuple[float, float, bool]:
+    """The lowest and highest measured rate of ``group``'s algorithm on other tasks, and True;
+    of every measured group, and False, if that algorithm has none."""
+    same = [x for g, x in ratio.items() if g.split(" ", 1)[1] == group.split(" ", 1)[1]]
+    return (min(same), max(same), True) if same else (min(ratio.values()), max(ratio.values()), False)
 
 
 def main(argv: list[str] | None = None) -> int:
