@@ -257,6 +257,38 @@ def test_a_node_asked_twice_stops_inside_a_long_callback(tmp_path):
     assert time.monotonic() - start < 20  # not the callback's 30 s
 
 
+QUITTER = """
+import os, signal, sys, time
+from rclpy.node import Node
+from msgs_adapter.node_main import run_node
+
+class Quitter(Node):
+    def __init__(self):
+        super().__init__("quitter")
+        self.done = True
+
+    def destroy_node(self):
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(1.2)
+        os.kill(os.getpid(), signal.SIGTERM)  # asked again while the node is torn down
+        time.sleep(30)
+        super().destroy_node()
+
+code = run_node(Quitter, "quitter")
+print(code, signal.getsignal(signal.SIGINT) is signal.default_int_handler, flush=True)
+sys.exit(code)
+"""
+
+
+def test_a_node_asked_twice_while_it_tears_down_exits_130_with_its_handlers_back(tmp_path):
+    """A stop asked again during destroy_node or rclpy's shutdown ends the node as a stop
+    (exit 130, no traceback), and run_node still puts back the signal handlers it replaced."""
+    (tmp_path / "quitter.py").write_text(QUITTER)
+    proc = subprocess.run([sys.executable, str(tmp_path / "quitter.py")], env=ros_env(fresh_domain()),
+                          timeout=60, capture_output=True, text=True)
+    assert (proc.returncode, proc.stdout, proc.stderr) == (130, "130 True\n", ""), (proc.stdout, proc.stderr)
+
+
 def test_teardown_removes_its_own_shm_files_and_nobody_elses(tmp_path, monkeypatch):
     """A SIGKILLed agent leaves its Fast DDS segment behind; the launcher removes it at the
     end, and no file of any other process: not a stale segment and port that nobody uses.

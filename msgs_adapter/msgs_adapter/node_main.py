@@ -76,10 +76,16 @@ def run_node(make_node: Callable[[], Node], prog: str, argv: list[str] | None = 
         else:
             raise
     finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-        restore(previous)
+        try:
+            try:
+                if node is not None:
+                    node.destroy_node()
+            finally:
+                rclpy.try_shutdown()
+        except KeyboardInterrupt:  # asked again while tearing down: a stop, not a traceback
+            code = 130
+        finally:
+            restore(previous)
     return code
 
 
