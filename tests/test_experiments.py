@@ -138,6 +138,11 @@ def test_time_left_at_measured_rates_bounds_the_groups_with_no_complete_run():
     assert lines[1].startswith("  at those rates: 0:35:50 single-core, 0:19:10 wall at --jobs 2; 95% of the estimate")
     assert lines[2] == ("  with those groups at their algorithm's measured range (Hopper admm 1.50x, "
                         "Hopper fedppo 1.50x-2.00x, every group's: none of its own): 0:27:30-0:33:20 wall at --jobs 2")
+    # a group's own runs under way widen its range (their rate may still drift)
+    lines = xr.at_measured_rates(todo, [100.0, 1000.0, 1000.0], [1, 1, 1], rates, 0, 2, {"Hopper admm": (1.8, 2)})
+    assert lines[2] == ("  with those groups at their algorithm's measured range (Hopper admm 1.50x-1.80x, 1.80x so far "
+                        "on its 2 runs under way, Hopper fedppo 1.50x-2.00x, every group's: none of its own): "
+                        "0:27:30-0:33:20 wall at --jobs 2")
     assert len(xr.at_measured_rates(todo[:1], [100.0], [1], rates, 0, 2)) == 2  # all measured: no range
     assert xr.at_measured_rates(todo, [100.0, 1000.0, 1000.0], [1, 1, 1], {}, 0, 2) == []
 
@@ -229,6 +234,11 @@ def test_smallest_experiment_runs_resumes_and_restarts_a_broken_run(tmp_path, ca
     assert "0% of the estimate is of groups with no complete run" in out
     assert xr.main(["fig3_humanoid", *argv[1:], "--dry-run"]) == 0  # another task's plan: every experiment's rates
     assert f"against the model: Swimmer admm {ratio:.2f}x (1 run)" in capsys.readouterr().out
+    rows = good.rstrip("\n").split("\n")  # halfway through its rounds, as the broken run: two runs under way
+    damaged.write_text("\n".join(rows[:2]) + "\n")
+    halves = [r for r in runs if r.path.resolve() in {damaged.parent.resolve(), broken.parent.resolve()}]
+    assert xr.measured_rates(runs, True)[0] == {"Swimmer admm": (sum(xr.core_time(r.path) for r in halves) / sum(
+        (xr.estimate_s(r.cfg) - xr.STARTUP_S) / 2 for r in halves), 2)}
     damaged.write_text(good)
     assert xr.main(argv) == 0
     out = capsys.readouterr().out

@@ -334,22 +334,28 @@ def core_time(run: Path) -> float | None:
     return total if math.isfinite(total) and total > 0 else None
 
 
-def measured_rates(runs: list[Run]) -> tuple[dict[str, tuple[float, int]], int]:
-    """Per cost group, (core time / the model's estimate, runs) over the complete runs in ``runs``,
-    as made on whatever machines their config.yaml records; and how many complete runs had no
-    usable core time (left out)."""
+def measured_rates(runs: list[Run], under_way: bool = False) -> tuple[dict[str, tuple[float, int]], int]:
+    """Per cost group, (core time / the model's estimate, runs) over the complete runs in ``runs``
+    (``under_way``: the started ones not complete, each against the model's share of its rounds
+    done), as made on whatever machines their config.yaml records; and how many of those runs had
+    no usable core time (left out)."""
     real: dict[str, float] = {}
     est: dict[str, float] = {}
     count: dict[str, int] = {}
     unusable = 0
-    for r in (r for r in runs if is_complete(r)):
+    for r in runs:
+        if is_complete(r) == under_way:
+            continue
+        done = min(rounds_done(r.path), r.cfg.iterations) if (r.path / "metrics.csv").is_file() else 0
+        if under_way and not done:
+            continue  # not started
         cost = core_time(r.path)
         if cost is None:
             unusable += 1
             continue
         g = cost_group(r.cfg)
         real[g] = real.get(g, 0.0) + cost
-        est[g] = est.get(g, 0.0) + estimate_s(r.cfg) - STARTUP_S
+        est[g] = est.get(g, 0.0) + (estimate_s(r.cfg) - STARTUP_S) * done / r.cfg.iterations
         count[g] = count.get(g, 0) + 1
     return {g: (real[g] / est[g], count[g]) for g in real if est[g] > 0}, unusable
 
@@ -723,18 +729,21 @@ def print_plan(chosen: list[Experiment], runs: dict[str, list[Run]], todo: list[
     spread = [min(w, r.cfg.server.selected_count(r.cfg.agents)) for r in todo]  # a run's agents over its workers
     print(f"total: {len(todo)} runs to run, est. {clock(sum(costs))} single-core, "
           f"{clock(makespan_s([c / k for c, k in zip(costs, spread)], jobs))} wall at --jobs {jobs}", flush=True)
-    rates, unusable = measured_rates(unique_runs(runs, list(runs)))  # every experiment's: a rate travels
-    for line in at_measured_rates(todo, costs, spread, rates, unusable, jobs):
+    every = unique_runs(runs, list(runs))  # every experiment's: an algorithm's rate travels across tasks
+    rates, unusable = measured_rates(every)
+    for line in at_measured_rates(todo, costs, spread, rates, unusable, jobs, measured_rates(every, True)[0]):
         print(line, flush=True)
 
 
 def at_measured_rates(todo: list[Run], costs: list[float], spread: list[int],
-                      rates: dict[str, tuple[float, int]], unusable: int, jobs: int) -> list[str]:
+                      rates: dict[str, tuple[float, int]], unusable: int, jobs: int,
+                      so_far: dict[str, tuple[float, int]] | None = None) -> list[str]:
     """The plan's time left at the complete runs' measured rates. A group with no complete run
     keeps the model, which every measured group has exceeded so far, so that figure is bounded
     again with each such group between the lowest and the highest rate its algorithm was measured
     at on other tasks (an algorithm's overhead over the model travels; FedPPO's dearer rate need
-    not bound an NPG group), or of every measured group if its algorithm has none."""
+    not bound an NPG group), or of every measured group if its algorithm has none; the range
+    widened to take the group's own runs under way (``so_far``), whose rate may still drift."""
     if not rates or not todo:
         return []
     ratio = {g: x for g, (x, _) in rates.items()}
@@ -752,8 +761,13 @@ def at_measured_rates(todo: list[Run], costs: list[float], spread: list[int],
         f"{unmeasured:.0%} of the estimate is of groups with no complete run (the model's kept)"]
     if unmeasured > 0:
         bounds = {g: _algorithm_range(g, ratio) for g in sorted(set(groups) - ratio.keys())}
+        now = {g: so_far[g] for g in bounds if g in (so_far or {})}
+        bounds = {g: (min(lo, now[g][0]), max(hi, now[g][0]), own) if g in now else (lo, hi, own)
+                  for g, (lo, hi, own) in bounds.items()}
         lines.append("  with those groups at their algorithm's measured range (" + ", ".join(
             f"{g} {lo:.2f}x" + (f"-{hi:.2f}x" if hi > lo else "") + ("" if own else ", every group's: none of its own")
+            + (f", {now[g][0]:.2f}x so far on its {now[g][1]} run{'s' if now[g][1] > 1 else ''} under way"
+               if g in now else "")
             for g, (lo, hi, own) in bounds.items()) + "): "
             f"{clock(wall({g: lo for g, (lo, _, _) in bounds.items()}))}-"
             f"{clock(wall({g: hi for g, (_, hi, _) in bounds.items()}))} wall at --jobs {jobs}")
