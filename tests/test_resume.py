@@ -132,6 +132,18 @@ def test_a_state_file_of_another_agent_is_refused(tmp_path):
             state_io.load(tmp_path / name)
 
 
+def test_an_agents_ring_sets_aside_the_rounds_of_a_branch_its_server_left(tmp_path):
+    """Its server restarted from an older state: the agent's newer saved rounds are another
+    branch. Left in place they pruned each new save at once, and a crash restored the
+    abandoned branch's state; they are moved to abandoned/."""
+    ring = state_io.StateRing(tmp_path, keep=3)
+    for rnd in (8, 9, 10):
+        ring.save(rnd, {"round": rnd})
+    ring.save(5, {"round": 5})
+    assert [r for r, _ in ring.before(11)] == [5]
+    assert sorted(p.name for p in (tmp_path / "abandoned").iterdir()) == [f"round_0000{r:02d}.npz" for r in (8, 9, 10)]
+
+
 def test_resume_drops_the_rounds_after_the_point_and_reruns_them(tmp_path):
     """A run stopped after round 5 whose last resume point is round 3 (as after a kill):
     rounds 4 and 5 are run again, and the run then goes on to round 7 as if never stopped."""

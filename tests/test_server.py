@@ -247,6 +247,19 @@ def test_run_log_resumes_metrics_and_keeps_newest_checkpoints(tmp_path):
     assert row["round"] == 4 and row["env_steps"] == 4 * 30
     lines = (tmp_path / "metrics.csv").read_text().splitlines()
     assert len(lines) == 5 and lines[0].startswith("round,") and lines[4].startswith("4,")
+    # restarted from round 2's checkpoint: another branch, whose rounds 3 and 4 are not pruned
+    # under the abandoned rounds 3 and 4, and a crash resumes it, not the abandoned one
+    state, _ = checkpoint.load(checkpoint.path_for(tmp_path / "checkpoints", 3))
+    state.round, state.theta = 2, state.theta + 1.0
+    rec = RunRecorder(tmp_path, keep_checkpoints=2, meta={"algo": "admm"}, append=True, upto=2)
+    branch = FedServer(ServerConfig(algo="admm", step="paper", obs_norm=False), [0, 1, 2], state)
+    play(rec, branch)
+    rec.close()
+    ckdir = tmp_path / "checkpoints"
+    assert sorted(p.name for p in ckdir.glob("*.npz")) == ["round_000003.npz"]
+    assert sorted(p.name for p in (ckdir / "abandoned").iterdir()) == ["round_000003.npz", "round_000004.npz"]
+    assert np.array_equal(checkpoint.load(checkpoint.latest(ckdir))[0].theta, branch.state.theta)
+    assert [line.split(",")[0] for line in (tmp_path / "metrics.csv").read_text().splitlines()[1:]] == ["1", "2", "3"]
 
 
 # ---- the line search (step=linesearch, the default) ------------------------------------

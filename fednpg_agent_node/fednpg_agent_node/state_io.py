@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from fednpg_server_node.checkpoint import atomic_savez
+from fednpg_server_node.checkpoint import atomic_savez, set_aside
 
 META = "info"  # the JSON member (checkpoint.atomic_savez)
 LEGACY_META = "__json__"  # its name before 644cd9a, so states written then still load
@@ -75,6 +75,8 @@ class StateRing:
         self.dir, self.keep = Path(directory), keep
 
     def save(self, rnd: int, state: dict[str, Any]) -> Path:
+        """Rounds after ``rnd`` are another branch (its server restarted from an older state): set aside."""
+        set_aside(self.dir, rnd)
         path = save(self.dir / f"round_{rnd:06d}.npz", state)
         for old in sorted(self.dir.glob("round_*.npz"))[:-self.keep]:
             old.unlink(missing_ok=True)

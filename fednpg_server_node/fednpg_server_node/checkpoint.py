@@ -15,6 +15,9 @@ from msgs_adapter.moments import Moments
 from .server import ServerState
 
 
+ABANDONED = "abandoned"  # where set_aside moves the rounds of a branch a restart left
+
+
 class CheckpointError(ValueError):
     """A checkpoint that cannot be used; the message is one line."""
 
@@ -81,6 +84,22 @@ def latest(directory: str | Path) -> Path | None:
     """The newest ``round_*.npz`` in a checkpoint directory, if any."""
     found = sorted(Path(directory).glob("round_*.npz"))
     return found[-1] if found else None
+
+
+def set_aside(directory: str | Path, after: int) -> list[Path]:
+    """Move the ``round_K.npz`` of rounds after ``after`` into ``directory/abandoned/``. A
+    restart from an older state starts another branch: kept in place, the abandoned branch's
+    higher rounds had each new file pruned as soon as it was written, and a crash then resumed
+    the abandoned branch. Moved, not deleted: they may be the state someone wanted after all."""
+    moved = []
+    for path in sorted(Path(directory).glob("round_*.npz")):
+        tag = path.stem.split("_")[-1]
+        if tag.isdigit() and int(tag) > after:
+            dest = path.parent / ABANDONED / path.name
+            dest.parent.mkdir(exist_ok=True)
+            os.replace(path, dest)
+            moved.append(dest)
+    return moved
 
 
 def path_for(directory: str | Path, rnd: int) -> Path:

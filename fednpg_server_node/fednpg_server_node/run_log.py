@@ -66,11 +66,14 @@ class RunRecorder:
     def __init__(self, out: str | Path, keep_checkpoints: int, meta: dict, append: bool = False,
                  upto: int | None = None):
         """``append``: continue an earlier run's metrics.csv, keeping its rows up to round
-        ``upto`` (those after it are run again from the resume point)."""
+        ``upto`` (those after it are run again from the resume point, and their checkpoints
+        are set aside: ``checkpoint.set_aside``)."""
         self.out = Path(out)
         self.keep, self.meta = keep_checkpoints, meta
         self.act_dim = int(meta.get("act_dim", 0))  # 0: a checkpoint from before it was recorded
         (self.out / "checkpoints").mkdir(parents=True, exist_ok=True)
+        if append and upto is not None:
+            checkpoint.set_aside(self.out / "checkpoints", upto)
         path = self.out / "metrics.csv"
         previous = []
         if append:
