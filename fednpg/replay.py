@@ -183,6 +183,7 @@ class Replayer:
             self.closed = None
             return
         self.server.open_round()
+        self.server.follow(first)
         self._check_selection(k, first)
         self._phases(k, broadcasts, self._resyncs(k, broadcasts, updates), after)
 
@@ -259,6 +260,8 @@ class Replayer:
             recorded = [b for b in broadcasts if b.kind == out.kind and b.extra.get("it") == it]
             if not recorded:
                 self.problem(Problem(k, "incomplete", f"{what} is not in the log"))
+            else:
+                srv.follow(recorded[0])  # its replies answer the broadcast sent, whatever this recompute gives
             for b in recorded if not self.unheard else []:  # y is not known yet (see the docstring)
                 self._compare(k, b, list(out.rows), what)
             self.report.broadcasts += len(recorded)

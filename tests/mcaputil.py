@@ -7,6 +7,7 @@ from typing import Callable, Iterable
 
 import numpy as np
 import pytest
+from answering import answering
 from mcap.reader import make_reader
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosbags.highlevel import AnyReader
@@ -103,7 +104,7 @@ def synthetic_run(out: Path, algo: str = "admm", rounds: int = 3, agents: int = 
             for a in srv.selected if b.kind == "global" else srv.ask.agents:
                 if (b.round, a) in drop:
                     continue
-                reply = fake_reply(algo, b, a, rng, hs[a], probe)
+                reply = answering(srv, fake_reply(algo, b, a, rng, hs[a], probe))
                 put(f"/robot_{a}/fednpg/agent_{a}/update", reply)
                 srv.offer(reply)
             out_ = srv.close_phase()

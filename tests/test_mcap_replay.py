@@ -66,6 +66,34 @@ def test_partial_selection_is_replayed_from_the_seed(tmp_path):
     assert report.updates == 4 * 2 * 3  # update, curv, lsgain of 2 agents a round
 
 
+def test_a_log_from_before_phase_ids_still_replays(tmp_path):
+    """Logs recorded before broadcasts carried ph= and replies ans= replay as before; in a new
+    log, a reply answering another broadcast than its phase's is named."""
+    log = synthetic_run(tmp_path / "r", "admm", rounds=3, d=D)
+
+    def strip(msgs):
+        out = []
+        for topic, typ, lt, pt, data in msgs:
+            env = from_cdr(data)
+            extra = {k: v for k, v in env.extra.items() if k not in ("ph", "ans", "crc", "stats")}
+            out.append((topic, typ, lt, pt, cdr(make(env.kind, env.algo, env.round, list(env.rows), agent=env.agent,
+                                                     stats=env.stats if env.stats.size else None, **extra))))
+        return out
+    (tmp_path / "old").mkdir()
+    report = run_replay(tamper(tmp_path / "old", log, strip))
+    assert report.passed and report.max_error == 0.0, summary(report)
+
+    def other(msgs):
+        i = next(i for i in updates(msgs, rnd=2, agent=1) if label_of(msgs[i][-1])["kind"] == "curv")
+        env = from_cdr(msgs[i][-1])
+        msgs[i] = (*msgs[i][:-1], cdr(make("curv", "admm", 2, list(env.rows), agent=1, ans="0" * 16)))
+        return msgs
+    (tmp_path / "other").mkdir()
+    report = run_replay(tamper(tmp_path / "other", log, other))
+    assert any(p.what == "injected" and p.agent == 1 and "answers broadcast ans=0000" in p.detail
+               for p in report.problems), summary(report)
+
+
 def test_replay_re_decides_the_line_search(tmp_path):
     """The logged replies say every trial step breaks the KL bound, yet the logged server
     stepped: the replayed server keeps theta, so the next broadcast diverges."""
@@ -76,7 +104,7 @@ def test_replay_re_decides_the_line_search(tmp_path):
             env = from_cdr(msgs[i][-1])
             if env.kind == "lsgain":
                 msgs[i] = (*msgs[i][:-1], cdr(make("lsgain", "admm", 2, [env.rows[0], env.rows[1] + 1.0],
-                                                   agent=env.agent)))
+                                                   agent=env.agent, ans=env.extra["ans"])))
         return msgs
 
     report = run_replay(tamper(tmp_path, log, edit))
@@ -228,7 +256,7 @@ def test_a_curvature_reply_after_the_trial_is_a_note_not_a_divergence(tmp_path):
         rows = [np.mean([from_cdr(msgs[k][-1]).rows[0, 0] for k in updates(msgs, rnd=2)
                          if from_cdr(msgs[k][-1]).kind == "curv" and k != i])]
         steps = np.sqrt(2 * 0.01 / rows[0]) * 0.8 ** np.arange(10)
-        msgs[j] = (*msgs[j][:-1], cdr(make("trial", "admm", 2, steps, agents="1,2")))
+        msgs[j] = (*msgs[j][:-1], cdr(make("trial", "admm", 2, steps, agents="1,2", ph=trial.extra["ph"])))
         assert trial.extra["agents"] == "0,1,2"
         out = [x for k, x in enumerate(msgs) if k != i]
         return out[:j] + [late] + out[j:]  # logged after the trial

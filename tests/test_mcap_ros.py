@@ -99,7 +99,7 @@ def _injected(msgs):
     i = _index(msgs, 3, 1)
     real = from_cdr(msgs[i][-1])
     fake = cdr(make("update", "admm", 3, [np.full(4868, 1e-3), np.full(4868, 1e-3)], agent=1,
-                    steps=real.extra["steps"], stats=real.stats))
+                    steps=real.extra["steps"], stats=real.stats, ans=real.extra["ans"]))
     return msgs[:i] + [("/rogue/fednpg/agent_1/update", *msgs[i][1:-1], fake)] + msgs[i:]
 
 

@@ -15,6 +15,8 @@ from msgs_adapter.checks import ConfigError
 from msgs_adapter.envelope import EnvelopeError, build, make
 from msgs_adapter.moments import Moments
 
+from answering import take
+
 D, K = 6, 3
 rng = np.random.default_rng(3)
 
@@ -67,7 +69,7 @@ def test_server_merges_the_batches_moments_and_broadcasts_them_next_round():
     assert g.moments.count == 0 and g.moments.mean.size == K
     batches = [rng.standard_normal((10, K)) + a for a in (0, 1)]
     for a in (1, 0):  # arrival order must not matter
-        assert srv.offer(update(a, 1, Moments.of(batches[a]).vector())) is None
+        assert take(srv, update(a, 1, Moments.of(batches[a]).vector())) is None
     assert isinstance(srv.close_phase(), RoundResult)
     union = Moments.of(np.vstack(batches))
     got = srv.open_round().moments
@@ -82,7 +84,7 @@ def test_server_rejects_a_reply_without_its_batchs_moments(case):
     srv.open_round()
     stats = {"missing": None, "wrong width": Moments.of(rng.standard_normal((10, K + 1))).vector(),
              "count not steps": Moments.of(rng.standard_normal((10_000, K))).vector()}[case]
-    reason = srv.offer(update(0, 1, stats))
+    reason = take(srv, update(0, 1, stats))
     assert reason is not None and reason.split(":")[0] == ("malformed" if case == "count not steps" else "wrong size")
     assert srv.received == {}
 
@@ -90,7 +92,7 @@ def test_server_rejects_a_reply_without_its_batchs_moments(case):
 def test_server_without_obs_norm_rejects_a_stats_block():
     srv = FedServer.fresh(ServerConfig(algo="admm", step="paper", obs_norm=False), [0], np.zeros(D))
     assert srv.open_round().stats.size == 0
-    assert srv.offer(update(0, 1, moments().vector())).startswith("wrong size")
+    assert take(srv, update(0, 1, moments().vector())).startswith("wrong size")
 
 
 def test_obs_norm_needs_moments_in_the_state(tmp_path):
@@ -103,7 +105,7 @@ def test_checkpoint_keeps_the_merged_moments(tmp_path):
     srv = _server()
     srv.open_round()
     for a in (0, 1):
-        srv.offer(update(a, 1, moments(shift=a).vector()))
+        take(srv, update(a, 1, moments(shift=a).vector()))
     srv.close_phase()
     path = checkpoint.save(tmp_path / "c.npz", srv.state, {})
     back, _ = checkpoint.load(path)
@@ -134,7 +136,7 @@ def test_moments_that_would_poison_the_merge_are_refused():
     srv = _server()
     srv.open_round()
     poison = np.concatenate([[10.0], np.full(K, 1e200), np.ones(K)])
-    reason = srv.offer(update(0, 1, poison))
+    reason = take(srv, update(0, 1, poison))
     assert reason is not None and "non-finite" in reason and srv.received == {}
     with pytest.raises(ValueError, match="finite"):
         Moments.from_vector(np.array([np.inf, 0.0, 1.0]))

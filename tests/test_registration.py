@@ -13,6 +13,8 @@ import pytest
 from msgs_adapter.envelope import make
 from msgs_adapter.registration import ACK, HELD, Registry, answers, parse
 
+from answering import take
+
 NONCES = [f"{i:016x}" for i in range(10)]
 
 
@@ -125,7 +127,7 @@ def agent_1_missing():
     register(n, 0, NONCES[0])
     register(n, 1, NONCES[1])
     n._broadcast(n.server.open_round())
-    assert n.server.offer(make("update", "admm", 1, [np.ones(4), np.ones(4)], agent=0, eps=1, ret=1.0,
+    assert take(n.server, make("update", "admm", 1, [np.ones(4), np.ones(4)], agent=0, eps=1, ret=1.0,
                                steps=10)) is None
     n.graph["/fednpg_agent_1"], n.pub.count = 0, 1
     n._resend_to_newcomers()

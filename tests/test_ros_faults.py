@@ -117,10 +117,11 @@ def test_rogue_messages_are_rejected_counted_and_left_out(tmp_path):
             pub.publish(msg)
         mine = np.linspace(-1e-3, 1e-3, d)
         seen_obs = Moments.of(np.random.default_rng(1).standard_normal((300, env.moments.mean.size))).vector()
+        ans = env.extra["ph"]  # the broadcast it answers
         pub.publish(to_msg(agent1.sign(make("update", "admm", 1, [mine, mine], agent=1, eps=0, steps=300,
-                                            stats=seen_obs))))
+                                            stats=seen_obs, ans=ans))))
         pub.publish(to_msg(agent1.sign(make("update", "admm", 1, [1e6 * mine, mine], agent=1, eps=0,
-                                            steps=300, stats=seen_obs))))  # duplicate
+                                            steps=300, stats=seen_obs, ans=ans))))  # duplicate
         # the server's next broadcast, one round ahead, theta + 0.5 and done=1: unsigned, then
         # signed with the robot's own key; the agents must neither run it nor stop
         fake = make("global", "admm", 2, [env.rows[0] + 0.5, env.rows[1]], agents="0,1", done=1)

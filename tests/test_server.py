@@ -13,6 +13,8 @@ from fednpg_server_node.server import FedServer, RoundResult
 from msgs_adapter.checks import ConfigError
 from msgs_adapter.envelope import Envelope, make
 
+from answering import take
+
 D = 6
 
 
@@ -38,7 +40,7 @@ def test_admm_round_averages_and_steps():
     ys = [rng.standard_normal(D) for _ in range(3)]
     gs = [y + 0.1 for y in ys]
     for a in range(3):
-        assert srv.offer(update(a, 1, ys[a], gs[a])) is None
+        assert take(srv, update(a, 1, ys[a], gs[a])) is None
     assert srv.phase_complete()
     res = srv.close_phase()
     assert isinstance(res, RoundResult)
@@ -71,12 +73,12 @@ def test_rejections_are_counted_and_never_aggregated():
         "wrong phase": make("delta", "admm", 1, np.ones(D), agent=0),
     }
     for category, msg in bad.items():
-        reason = srv.offer(msg)
+        reason = take(srv, msg)
         assert reason is not None and reason.startswith(category), (category, reason)
-    assert srv.offer(good0) is None
-    assert srv.offer(update(0, 1, 1e6 * np.ones(D), np.ones(D))).startswith("duplicate")
-    assert srv.offer(good1) is None
-    assert srv.offer(good1) is None and srv.uplink[1] == good1.payload_bytes  # a resend: taken once, no rejection
+    assert take(srv, good0) is None
+    assert take(srv, update(0, 1, 1e6 * np.ones(D), np.ones(D))).startswith("duplicate")
+    assert take(srv, good1) is None
+    assert take(srv, good1) is None and srv.uplink[1] == good1.payload_bytes  # a resend: taken once, no rejection
     res = srv.close_phase()
     assert np.allclose(res.y, np.ones(D))  # none of the bad vectors got in
     assert sum(srv.state.rejected.values()) == 6 and srv.state.rejected["duplicate"] == 1
@@ -86,8 +88,8 @@ def test_rejections_are_counted_and_never_aggregated():
 def test_missing_agent_round_closes_with_the_others():
     srv, log = server()
     srv.open_round()
-    srv.offer(update(0, 1, np.ones(D), np.ones(D)))
-    srv.offer(update(2, 1, 3 * np.ones(D), np.ones(D)))
+    take(srv, update(0, 1, np.ones(D), np.ones(D)))
+    take(srv, update(2, 1, 3 * np.ones(D), np.ones(D)))
     assert not srv.phase_complete() and srv.missing() == [1]
     res = srv.close_phase()  # the driver's deadline passed
     assert res.participants == [0, 2] and np.allclose(res.y, 2 * np.ones(D))
@@ -102,10 +104,10 @@ def test_admm_averages_the_latest_y_i_of_every_agent_heard_from():
     assert "used" not in srv.open_round().extra
     ys = [np.full(D, 1.0), np.full(D, 2.0), np.full(D, 6.0)]
     for a in range(3):
-        srv.offer(update(a, 1, ys[a], np.ones(D)))
+        take(srv, update(a, 1, ys[a], np.ones(D)))
     srv.close_phase()
     assert srv.open_round().extra["used"] == "0,1,2"
-    srv.offer(update(0, 2, np.full(D, 4.0), np.ones(D)))
+    take(srv, update(0, 2, np.full(D, 4.0), np.ones(D)))
     res = srv.close_phase()
     assert res.participants == [0] and np.allclose(res.y, (4.0 + 2.0 + 6.0) / 3)
     assert srv.open_round().extra["used"] == "0"
@@ -114,10 +116,10 @@ def test_admm_averages_the_latest_y_i_of_every_agent_heard_from():
 def test_quorum_not_met_rebroadcasts_same_round():
     srv, log = server(min_agents=2)
     first = srv.open_round()
-    srv.offer(update(0, 1, np.ones(D), np.ones(D)))
+    take(srv, update(0, 1, np.ones(D), np.ones(D)))
     assert srv.close_phase() is None
     assert srv.current_round == 1 and srv.broadcast is first and "re-broadcasting" in log[-1]
-    srv.offer(update(1, 1, np.ones(D), np.ones(D)))
+    take(srv, update(1, 1, np.ones(D), np.ones(D)))
     assert isinstance(srv.close_phase(), RoundResult)
 
 
@@ -127,10 +129,10 @@ def test_quorum_under_selection_is_at_most_the_selected_count_and_says_so():
     srv, log = server(agents=range(4), fraction=0.5, min_agents=3, seed=0)
     msg = srv.open_round()
     sel = [int(a) for a in msg.extra["agents"].split(",")]
-    srv.offer(update(sel[0], 1, np.ones(D), np.ones(D)))
+    take(srv, update(sel[0], 1, np.ones(D), np.ones(D)))
     assert srv.quorum == 2 and srv.close_phase() is None
     assert "1 of 2 agents answered, quorum is 2 (min_agents 3, 2 selected)" in log[-1], log[-1]
-    srv.offer(update(sel[1], 1, np.ones(D), np.ones(D)))
+    take(srv, update(sel[1], 1, np.ones(D), np.ones(D)))
     assert isinstance(srv.close_phase(), RoundResult)
 
 
@@ -144,7 +146,7 @@ def test_selection_is_seeded_and_sized():
             sel = [int(a) for a in msg.extra["agents"].split(",")]
             rounds.append(sel)
             for a in sel:
-                srv.offer(update(a, k + 1, np.ones(D), np.ones(D)))
+                take(srv, update(a, k + 1, np.ones(D), np.ones(D)))
             srv.close_phase()
         picks.append(rounds)
     assert picks[0] == picks[1]
@@ -155,7 +157,7 @@ def test_unselected_agent_is_rejected():
     srv, _ = server(agents=range(4), fraction=0.5, seed=0)
     msg = srv.open_round()
     left_out = sorted(set(range(4)) - {int(a) for a in msg.extra["agents"].split(",")})
-    assert srv.offer(update(left_out[0], 1, np.ones(D), np.ones(D))).startswith("not selected")
+    assert take(srv, update(left_out[0], 1, np.ones(D), np.ones(D))).startswith("not selected")
 
 
 def test_checkpoint_restores_exactly(tmp_path):
@@ -165,7 +167,7 @@ def test_checkpoint_restores_exactly(tmp_path):
     def play(s, rnd):
         msg = s.open_round()
         for a in map(int, msg.extra["agents"].split(",")):
-            s.offer(update(a, rnd, rng.standard_normal(D), np.ones(D)))
+            take(s, update(a, rnd, rng.standard_normal(D), np.ones(D)))
         return s.close_phase(), msg
 
     play(srv, 1)
@@ -200,12 +202,12 @@ def test_distributed_cg_equals_direct_solve():
     srv, _ = server("fednpg-cg", cg_iters=D, cg_tol=1e-30)
     srv.open_round()
     for a in range(3):
-        srv.offer(make("grad", "fednpg-cg", 1, gs[a], agent=a, eps=0, steps=1))
+        take(srv, make("grad", "fednpg-cg", 1, gs[a], agent=a, eps=0, steps=1))
     out, trips = srv.close_phase(), 0
     while not isinstance(out, RoundResult):
         trips += 1
         for a in range(3):
-            assert srv.offer(make("fvp", "fednpg-cg", 1, hs[a] @ out.rows[0], agent=a, it=out.extra["it"])) is None
+            assert take(srv, make("fvp", "fednpg-cg", 1, hs[a] @ out.rows[0], agent=a, it=out.extra["it"])) is None
         out = srv.close_phase()
     assert trips == D and out.cg_iterations == D
     assert np.allclose(out.y, np.linalg.solve(sum(hs), sum(gs)), rtol=1e-8)
@@ -219,7 +221,7 @@ def test_dense_fednpg_solves_averaged_hessian():
     g = rng.standard_normal(D)
     srv, _ = server("fednpg", agents=(0,))
     srv.open_round()
-    srv.offer(make("hessian", "fednpg", 1, [g[None, :], h], agent=0, eps=0, steps=1))
+    take(srv, make("hessian", "fednpg", 1, [g[None, :], h], agent=0, eps=0, steps=1))
     res = srv.close_phase()
     assert np.allclose(res.y, np.linalg.solve(h, g))
     assert res.uplink_bytes[0] == (D + D * D) * 8
@@ -231,7 +233,7 @@ def test_run_log_resumes_metrics_and_keeps_newest_checkpoints(tmp_path):
     def play(rec, srv):
         srv.open_round()
         for a in range(3):
-            srv.offer(update(a, srv.current_round, np.ones(D), np.ones(D)))
+            take(srv, update(a, srv.current_round, np.ones(D), np.ones(D)))
         return rec.record(srv.close_phase(), srv)
 
     srv, _ = server()
@@ -269,7 +271,7 @@ def ls_server(**kw):
 
 def to_probe(srv, ys, gs, rnd=1):
     for a, (y, g) in enumerate(zip(ys, gs)):
-        assert srv.offer(update(a, rnd, y, g)) is None
+        assert take(srv, update(a, rnd, y, g)) is None
     return srv.close_phase()
 
 
@@ -281,7 +283,7 @@ def test_line_search_takes_the_largest_step_within_the_kl_bound_with_a_gain():
     y = np.full(D, 2.0)
     assert probe.kind == "probe" and np.array_equal(probe.rows[0], y) and probe.extra["agents"] == "0,1"
     for a, c in ((0, 3.0), (1, 5.0)):
-        assert srv.offer(make("curv", "admm", 1, np.array([c]), agent=a)) is None
+        assert take(srv, make("curv", "admm", 1, np.array([c]), agent=a)) is None
     trial = srv.close_phase()
     s_max = math.sqrt(2 * 0.01 / 4.0)
     steps = s_max * 0.8 ** np.arange(10)
@@ -290,7 +292,7 @@ def test_line_search_takes_the_largest_step_within_the_kl_bound_with_a_gain():
     kl = np.array([0.03, 0.02, 0.014] + [0.01] * 7)
     gain = np.array([1.0, 1.0, 0.5] + [0.1] * 7)
     for a in (0, 1):
-        assert srv.offer(make("lsgain", "admm", 1, [gain + a, kl], agent=a)) is None
+        assert take(srv, make("lsgain", "admm", 1, [gain + a, kl], agent=a)) is None
     res = srv.close_phase()
     assert isinstance(res, RoundResult)
     assert np.allclose(res.theta, steps[2] * y) and np.array_equal(res.y, y)
@@ -303,9 +305,9 @@ def test_line_search_keeps_theta_when_no_step_passes():
     srv, log = ls_server(agents=(0,))
     srv.open_round()
     to_probe(srv, [np.ones(D)], [np.ones(D)])
-    srv.offer(make("curv", "admm", 1, np.array([1.0]), agent=0))
+    take(srv, make("curv", "admm", 1, np.array([1.0]), agent=0))
     srv.close_phase()
-    srv.offer(make("lsgain", "admm", 1, [-np.ones(10), np.full(10, 0.001)], agent=0))
+    take(srv, make("lsgain", "admm", 1, [-np.ones(10), np.full(10, 0.001)], agent=0))
     res = srv.close_phase()
     assert np.array_equal(res.theta, np.zeros(D)) and res.alpha == 0.0 and res.kl == 0.0
     assert res.ls_tries == 10 and res.ls_fraction == 0.0 and "none of 10 steps" in res.skipped
@@ -316,12 +318,12 @@ def test_line_search_goes_on_without_stragglers_and_never_waits_for_ever():
     srv, log = ls_server()
     srv.open_round()
     to_probe(srv, [np.ones(D)] * 3, [np.ones(D)] * 3)
-    srv.offer(make("curv", "admm", 1, np.array([2.0]), agent=1))
+    take(srv, make("curv", "admm", 1, np.array([2.0]), agent=1))
     trial = srv.close_phase()  # the deadline passed: agents 0 and 2 did not answer
     assert trial.kind == "trial" and trial.extra["agents"] == "1"
     assert np.allclose(trial.rows[0][0], math.sqrt(2 * 0.01 / 2.0))
     assert any("no answer from agent(s) [0, 2] (curv)" in line for line in log)
-    assert srv.offer(make("lsgain", "admm", 1, [np.ones(10), np.zeros(10)], agent=0)).startswith("not selected")
+    assert take(srv, make("lsgain", "admm", 1, [np.ones(10), np.zeros(10)], agent=0)).startswith("not selected")
     res = srv.close_phase()  # and nobody answered the trial
     assert np.array_equal(res.theta, np.zeros(D)) and "0 trial replies" in res.skipped
     assert srv.open_round().round == 2
@@ -331,9 +333,9 @@ def test_line_search_rejects_wrong_widths_and_non_positive_curvature():
     srv, _ = ls_server(agents=(0,))
     srv.open_round()
     to_probe(srv, [np.ones(D)], [np.ones(D)])
-    assert srv.offer(make("curv", "admm", 1, np.ones(2), agent=0)).startswith("wrong size")
-    assert srv.offer(make("lsgain", "admm", 1, [np.ones(10), np.ones(10)], agent=0)).startswith("wrong phase")
-    srv.offer(make("curv", "admm", 1, np.array([-1.0]), agent=0))
+    assert take(srv, make("curv", "admm", 1, np.ones(2), agent=0)).startswith("wrong size")
+    assert take(srv, make("lsgain", "admm", 1, [np.ones(10), np.ones(10)], agent=0)).startswith("wrong phase")
+    take(srv, make("curv", "admm", 1, np.array([-1.0]), agent=0))
     res = srv.close_phase()
     assert isinstance(res, RoundResult) and "curvature" in res.skipped and res.alpha == 0.0
 
@@ -341,7 +343,7 @@ def test_line_search_rejects_wrong_widths_and_non_positive_curvature():
 def test_fedppo_takes_no_line_search():
     srv, _ = ls_server(algo="fedppo", agents=(0,))
     srv.open_round()
-    srv.offer(make("delta", "fedppo", 1, np.ones(D), agent=0))
+    take(srv, make("delta", "fedppo", 1, np.ones(D), agent=0))
     assert isinstance(srv.close_phase(), RoundResult)
 
 
@@ -350,7 +352,7 @@ def test_a_label_value_that_does_not_parse_is_rejected_not_a_crash(key, value):
     srv, _ = server(agents=(0,))
     srv.open_round()
     msg = make("update", "admm", 1, [np.ones(D), np.ones(D)], agent=0, **{key: value})
-    assert srv.offer(msg).startswith("malformed")
+    assert take(srv, msg).startswith("malformed")
     assert srv.state.rejected["malformed"] == 1
 
 
@@ -360,23 +362,23 @@ def test_one_agent_cannot_dictate_the_step():
     srv, _ = ls_server(agents=(0, 1), min_agents=2)
     srv.open_round()
     to_probe(srv, [np.ones(D)] * 2, [np.ones(D)] * 2)
-    assert srv.offer(make("curv", "admm", 1, np.array([-1e-4]), agent=1)).startswith("malformed")
-    assert srv.offer(make("curv", "admm", 1, np.array([1e-4]), agent=0)) is None
+    assert take(srv, make("curv", "admm", 1, np.array([-1e-4]), agent=1)).startswith("malformed")
+    assert take(srv, make("curv", "admm", 1, np.array([1e-4]), agent=0)) is None
     res = srv.close_phase()  # agent 1's answer never counted: one reply, quorum 2
     assert isinstance(res, RoundResult) and res.alpha == 0.0 and "quorum 2" in res.skipped
     srv.open_round()
     to_probe(srv, [np.ones(D)] * 2, [np.ones(D)] * 2, rnd=2)
     for a in (0, 1):
-        srv.offer(make("curv", "admm", 2, np.array([1.0]), agent=a))
+        take(srv, make("curv", "admm", 2, np.array([1.0]), agent=a))
     srv.close_phase()
-    assert srv.offer(make("lsgain", "admm", 2, [np.ones(10), -np.ones(10)], agent=1)).startswith("malformed")
+    assert take(srv, make("lsgain", "admm", 2, [np.ones(10), -np.ones(10)], agent=1)).startswith("malformed")
 
 
 def test_a_non_finite_direction_takes_no_step_and_keeps_y():
     """A singular mean H (dense FedNPG gives NaN on purpose) must not reach the wire."""
     srv, log = ls_server(algo="fednpg", agents=(0,))
     srv.open_round()
-    srv.offer(make("hessian", "fednpg", 1, [np.ones((1, D)), np.zeros((D, D))], agent=0))
+    take(srv, make("hessian", "fednpg", 1, [np.ones((1, D)), np.zeros((D, D))], agent=0))
     res = srv.close_phase()
     assert isinstance(res, RoundResult) and "not finite" in res.skipped
     assert np.array_equal(res.theta, np.zeros(D)) and np.array_equal(res.y, np.zeros(D))
@@ -391,7 +393,7 @@ def test_resuming_into_an_older_metrics_file_keeps_its_rows_under_todays_columns
     rec = RunRecorder(tmp_path, keep_checkpoints=1, meta={}, append=True)
     srv.open_round()
     for a in range(3):
-        srv.offer(update(a, 2, np.ones(D), np.ones(D)))
+        take(srv, update(a, 2, np.ones(D), np.ones(D)))
     rec.record(srv.close_phase(), srv)
     rec.close()
     lines = (tmp_path / "metrics.csv").read_text().splitlines()
@@ -411,7 +413,7 @@ def test_the_norm_screen_leaves_out_a_scaled_y_i_or_g_i(screen, row):
     rows[2][row] = rows[2][row] * 1e3
     ys = [r[0] for r in rows]
     for a in range(4):
-        assert srv.offer(update(a, 1, *rows[a])) is None
+        assert take(srv, update(a, 1, *rows[a])) is None
     res = srv.close_phase()
     if screen:
         assert res.participants == [0, 1, 3] and srv.state.rejected["screened"] == 1

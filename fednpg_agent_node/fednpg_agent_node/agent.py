@@ -7,6 +7,7 @@ line-search phases (``probe``, ``trial``) are answered here alike for every NPG 
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -16,7 +17,7 @@ import numpy as np
 import torch
 from threadpoolctl import threadpool_limits
 
-from msgs_adapter.envelope import MAX_TRIALS, Envelope, EnvelopeError, make
+from msgs_adapter.envelope import MAX_TRIALS, Envelope, EnvelopeError, make, phase_id
 from msgs_adapter.moments import Moments
 
 from .collect import Collector
@@ -63,6 +64,7 @@ class FedAgent:
         self.strategy = AGENT_STRATEGIES[cfg.algo](cfg, self.policy, s, log)
         self.problem: LocalProblem | None = None
         self._direction: np.ndarray | None = None  # this round's probe: the line the trials are on
+        self._probe: str | None = None  # that probe's phase id: a trial must follow it
         self.round = -1          # the round of this agent's last local step
         self.heard = -1          # the newest global broadcast it has taken
         self.report: RoundReport | None = None
@@ -86,7 +88,8 @@ class FedAgent:
                                         "adv": p.adv.numpy()}
         return {"identity": self._identity(), "round": self.round, "heard": self.heard,
                 "collector": self.collector.state(),
-                "strategy": self.strategy.state(), "batch": batch, "direction": self._direction}
+                "strategy": self.strategy.state(), "batch": batch, "direction": self._direction,
+                "probe": self._probe}
 
     def restore(self, st: dict) -> None:
         """Continue from ``state()``; StateError (one line) if it is another agent's or unusable."""
@@ -99,7 +102,7 @@ class FedAgent:
             b = st["batch"]
             self.problem = None if b is None else LocalProblem(self.policy, b["theta"], b["obs"], b["act"], b["adv"],
                                                                self.cfg.damping)
-            self._direction = st["direction"]
+            self._direction, self._probe = st["direction"], st.get("probe")  # none before phase ids
             self.round, self.heard = int(st["round"]), int(st["heard"]) if "heard" in st else _legacy_heard(st)
             self._replies, self.report = {}, None
             self._held = None
@@ -121,7 +124,7 @@ class FedAgent:
         if msg.kind == "global" and msg.round <= self.heard:
             raise EnvelopeError(f"global of round {msg.round}, but this agent has taken round {self.heard}'s "
                                 f"(an old or replayed broadcast)")
-        reply = self._reply(msg)
+        reply = _answering(self._reply(msg), msg)
         self.changed = (reply is not None or msg.kind == "global"
                         or (msg.kind == "dual" and msg.extra.get("to") == str(self.id)))  # taken over
         if msg.kind == "global":
@@ -154,12 +157,15 @@ class FedAgent:
         if msg.kind == "probe":
             if msg.d != self.d:
                 raise EnvelopeError(f"probe has d={msg.d}, this agent's policy has d={self.d}")
-            self._direction = msg.rows[0].copy()
+            self._direction, self._probe = msg.rows[0].copy(), msg.extra.get("ph")
             return make("curv", self.cfg.algo, msg.round, np.array([self.problem.curvature(self._direction)]),
                         agent=self.id)
         if msg.kind == "trial":
             if self._direction is None or msg.d > MAX_TRIALS:
                 raise EnvelopeError(f"trial of round {msg.round} without this round's probe, or with {msg.d} steps")
+            if "ph" in msg.extra and msg.extra["ph"] != phase_id(msg, self._probe or ""):
+                raise EnvelopeError(f"trial of round {msg.round} is not along the probe this agent measured "
+                                    f"(ph={self._probe}): another launch's, or a replay")
             gains, kls = self.problem.line(self._direction, msg.rows[0])
             return make("lsgain", self.cfg.algo, msg.round, [gains, kls], agent=self.id)
         return self.strategy.answer(self.id, msg, self.problem)
@@ -177,7 +183,7 @@ class FedAgent:
             raise EnvelopeError(f"dual state for round {msg.round}, but this agent asked for none of that round")
         self.strategy.take_over(msg)
         self._held = None
-        reply = self._replies[_key(held)] = self._answer_global(held)
+        reply = self._replies[_key(held)] = _answering(self._answer_global(held), held)
         return reply
 
     def _asked(self, msg: Envelope) -> bool:
@@ -236,5 +242,13 @@ def _legacy_heard(st: dict) -> int:
 
 
 def _key(msg: Envelope) -> tuple:
-    """A broadcast's identity for the reply cache: round, kind, CG iteration, addressee."""
-    return msg.round, msg.kind, msg.extra.get("it"), msg.extra.get("to")
+    """A broadcast's identity for the reply cache: round, kind, CG iteration, addressee, phase id
+    (a re-opened round's probe along another y is another broadcast)."""
+    return msg.round, msg.kind, msg.extra.get("it"), msg.extra.get("to"), msg.extra.get("ph")
+
+
+def _answering(reply: Envelope | None, msg: Envelope) -> Envelope | None:
+    """``reply`` naming the broadcast it answers (``ans=``, its phase id), if that has one."""
+    if reply is None or "ph" not in msg.extra:
+        return reply
+    return dataclasses.replace(reply, extra={**reply.extra, "ans": msg.extra["ph"]})

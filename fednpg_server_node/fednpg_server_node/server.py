@@ -9,6 +9,7 @@ step rule (``step_rule.py``) decide what each phase's replies become.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections import Counter
@@ -18,7 +19,7 @@ from typing import Callable
 import numpy as np
 
 from msgs_adapter.checks import ConfigError
-from msgs_adapter.envelope import Envelope, expected_rows, make
+from msgs_adapter.envelope import Envelope, expected_rows, make, phase_id
 from msgs_adapter.moments import Moments
 from msgs_adapter.throttle import RateLimitedLog
 
@@ -195,7 +196,18 @@ class FedServer:
         self.downlink += self.broadcast.payload_bytes
         return self.broadcast
 
+    def follow(self, recorded: Envelope) -> None:
+        """Take a recorded broadcast's phase id as this phase's (``fednpg replay``): a log's
+        replies answer the broadcast that was sent, which a replay recomputes otherwise after a
+        divergence or when the log starts late. A log from before phase ids has none."""
+        extra = {k: v for k, v in self.broadcast.extra.items() if k != "ph"}
+        self.broadcast = dataclasses.replace(self.broadcast, extra={
+            **extra, **({"ph": recorded.extra["ph"]} if "ph" in recorded.extra else {})})
+
     def _send(self, msg: Envelope) -> Envelope:
+        """A phase's broadcast, with its phase id (``ph=``), which every reply must echo."""
+        before = "" if msg.kind == "global" else self.broadcast.extra.get("ph", "")
+        msg = dataclasses.replace(msg, extra={**msg.extra, "ph": phase_id(msg, before)})
         self.broadcast = msg
         self.downlink += msg.payload_bytes
         return msg
@@ -269,6 +281,11 @@ class FedServer:
             return f"wrong phase: {who} it={msg.extra.get('it')}, expected kind={self.expect_kind} it={self.expect_it}"
         if msg.d != self.expect_width:
             return f"wrong size: {who} d={msg.d}, this phase takes d={self.expect_width}"
+        ph, ans = self.broadcast.extra.get("ph"), msg.extra.get("ans")  # no ph: a replayed log from before them
+        if ph is not None and ans is None:
+            return f"malformed: {who} names no broadcast it answers (no ans=: an agent older than phase ids?)"
+        if ph is not None and ans != ph:  # a reply to a dead server's phase of a re-opened round, or a replay
+            return f"stale: {who} answers broadcast ans={ans[:16]}, not this phase's ph={ph}"
         if msg.agent in self.received:
             return f"duplicate: {who} already answered this phase"
         for key, parse in NUMERIC_EXTRAS.items():

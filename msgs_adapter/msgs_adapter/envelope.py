@@ -14,6 +14,7 @@ normalises its input with) and on an agent's first reply (those of the batch it 
 """
 from __future__ import annotations
 
+import hashlib
 import zlib
 from dataclasses import dataclass, field
 
@@ -165,6 +166,19 @@ def build(label: str, data: np.ndarray, shape: tuple[int, ...] | None = None) ->
 def checksum(data: np.ndarray) -> str:
     """CRC-32 of the float64 payload: makes a payload altered in a log attributable to its sender."""
     return f"{zlib.crc32(memoryview(np.ascontiguousarray(data, dtype=np.float64)).cast('B')):08x}"
+
+
+def phase_id(msg: Envelope, before: str = "") -> str:
+    """A broadcast's place in its round (``ph=`` on it, ``ans=`` on a reply to it): a digest of
+    its round, kind and payload, chained to the phase id of the round's broadcast before it
+    (``before``; none for the round's global). A server restarted mid-round may re-open the
+    round with another quorum and so other probes and CG vectors under the same round and kind;
+    a reply names the very broadcast it answers, so a cached or replayed answer to the dead
+    server's phase is refused, and an agent refuses a trial that is not along its probe."""
+    h = hashlib.sha256(f"{before} {msg.round} {msg.kind} {msg.extra.get('it', '')} ".encode())
+    h.update(memoryview(np.ascontiguousarray(msg.rows)).cast("B"))
+    h.update(memoryview(np.ascontiguousarray(msg.stats)).cast("B"))
+    return h.hexdigest()[:16]
 
 
 def make(kind: str, algo: str, rnd: int, rows: np.ndarray | list[np.ndarray],
