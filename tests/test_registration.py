@@ -57,7 +57,7 @@ def test_a_broadcast_answers_only_the_registrations_it_names():
     (json.dumps(info(agent="x")), "invalid literal"), (json.dumps({"agent": 1}), "no 'd'"),
     (json.dumps(info(nonce="0:1,2")), "not 16 hex digits"), (json.dumps(info(nonce="a" * 17)), "not 16 hex"),
     (json.dumps(info(rho=[1])), "must be a string or a real number"), (json.dumps(info(rho="nan")), "not finite"),
-    (json.dumps(info(pad="x" * 5000)), "more than 4,096: not read"),
+    (json.dumps(info(pad="x" * 5000)), "more than 4,096: not read"), ("[" * 2000, "nested past the JSON parser"),
 ])
 def test_a_malformed_registration_is_one_line(bad, why):
     with pytest.raises(ValueError, match=why) as err:

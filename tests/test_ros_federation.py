@@ -357,8 +357,11 @@ def test_bad_parameter_is_one_line_error(tmp_path):
     res = subprocess.run([sys.executable, "-m", "fednpg_server_node.node", "--ros-args", "-p",
                           f"run_dir:={tmp_path}"], env=env, capture_output=True, text=True, timeout=60)
     assert res.returncode == 2 and "no checkpoint" in res.stderr and "Traceback" not in res.stderr
-
-
+    for ros_args in (["-p"], ["--bogus"]):  # ROS's own arguments malformed: rclpy.init refuses them
+        res = subprocess.run([sys.executable, "-m", "fednpg_server_node.node", "--ros-args", *ros_args], env=env,
+                             capture_output=True, text=True, timeout=60)
+        assert res.returncode == 2 and "fednpg_server: error: cannot start ROS: " in res.stderr, res.stderr
+        assert "Traceback" not in res.stderr
 
 
 def test_a_killed_federation_resumes_bit_for_bit(tmp_path):

@@ -16,6 +16,7 @@ from typing import Callable
 import rclpy
 from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.executors import ExternalShutdownException
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
@@ -53,9 +54,12 @@ def run_node(make_node: Callable[[], Node], prog: str, argv: list[str] | None = 
     the callback to finish (rclpy's own handlers, which shut it down at once, are off). Asked
     again a second or more later (``note_stops``), it stops at once, in a long callback too."""
     stops, previous = note_stops()
-    rclpy.init(args=argv if argv is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
     code, node = 0, None
     try:
+        try:
+            rclpy.init(args=argv if argv is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
+        except (_rclpy.RCLError, _rclpy.UnknownROSArgsError) as err:  # a malformed --ros-args
+            raise ConfigError(f"cannot start ROS: {type(err).__name__}: {str(err).split(', at ')[0]}") from None
         node = make_node()
         while rclpy.ok() and not node.done and not stops:
             rclpy.spin_once(node, timeout_sec=poll_s)

@@ -66,7 +66,10 @@ def parse(text: str) -> tuple[Registration, dict]:
     ValueError (one line) if it is too long, or a field is missing or malformed."""
     if len(text) > MAX_CHARS:
         raise ValueError(f"{len(text):,} characters, more than {MAX_CHARS:,}: not read")
-    info = json.loads(text)
+    try:
+        info = json.loads(text)
+    except RecursionError:  # nested past the parser's depth: not a registration, and no crash
+        raise ValueError("nested past the JSON parser's depth") from None
     if not isinstance(info, dict):
         raise ValueError(f"a registration is a JSON object, not {type(info).__name__}")
     try:
