@@ -233,6 +233,7 @@ class Replayer:
         used: set[int] = set()
         trial = next((b for b in broadcasts if b.kind == "trial"), None)
         first = True
+        superseded: set[str] = set()  # phase ids of broadcasts a restarted server re-sent otherwise
         while True:
             items = [(i, u) for i, u in enumerate(updates) if (u.kind, _it(u)) == phase]
             if first and after is not None and not self.cfg.screen:  # screened agents are absent from used= too
@@ -240,7 +241,7 @@ class Replayer:
             if phase[0] == "curv" and trial is not None:  # the trial names whose curvature was in time
                 items = self._in_time(k, items, trial, "agents", used)
             first = False
-            self._offer(k, items, used)
+            self._offer(k, items, used, superseded)
             for a in srv.missing():
                 self.problem(Problem(k, "missing", f"asked, but no {phase[0]} of it is in the log", a,
                                      fatal=False))
@@ -260,10 +261,19 @@ class Replayer:
             recorded = [b for b in broadcasts if b.kind == out.kind and b.extra.get("it") == it]
             if not recorded:
                 self.problem(Problem(k, "incomplete", f"{what} is not in the log"))
-            else:
-                srv.follow(recorded[0])  # its replies answer the broadcast sent, whatever this recompute gives
+            # a server restarted mid-round re-opens it, maybe with another quorum: the log holds
+            # the dead server's phase too. The one sent is this recompute's, or the last logged
+            sent = next((b for b in recorded if b.extra.get("ph") == out.extra["ph"]), recorded[-1] if recorded else None)
+            if sent is not None:
+                srv.follow(sent)  # its replies answer the broadcast sent, whatever this recompute gives
+            dead = [b for b in recorded if b.extra.get("ph") != sent.extra.get("ph")] if sent is not None else []
+            superseded = {b.extra["ph"] for b in dead}
+            for b in dead:
+                self.problem(Problem(k, "note", f"{what} ph={b.extra['ph']} superseded: another launch of the "
+                                                f"server re-opened the round", fatal=False))
             for b in recorded if not self.unheard else []:  # y is not known yet (see the docstring)
-                self._compare(k, b, list(out.rows), what)
+                if b.extra.get("ph") not in superseded:
+                    self._compare(k, b, list(out.rows), what)
             self.report.broadcasts += len(recorded)
             phase = (srv.expect_kind, srv.expect_it)
         for i, u in enumerate(updates):
@@ -286,7 +296,8 @@ class Replayer:
                                      u.agent, fatal=False))
         return [(i, u) for i, u in items if i not in late]
 
-    def _offer(self, k: int, items: list[tuple[int, Upd]], used: set[int]) -> None:
+    def _offer(self, k: int, items: list[tuple[int, Upd]], used: set[int], superseded: set[str]) -> None:
+        """``superseded``: phase ids of a dead server's broadcasts of this phase (answers to them are notes)."""
         srv = self.server
         assert srv is not None
         for i, u in items:
@@ -294,6 +305,10 @@ class Replayer:
             self.report.updates += 1
             if u.env is None:
                 self.problem(Problem(k, "injected", f"malformed {u.kind}: {u.error}", u.agent))
+                continue
+            if u.env.extra.get("ans") in superseded:
+                self.problem(Problem(k, "note", f"{u.kind} answers the superseded broadcast ans={u.env.extra['ans']}",
+                                     u.agent, fatal=False))
                 continue
             if is_resend(srv.received.get(u.env.agent), u.env):
                 self.problem(Problem(k, "note", "identical resend of its update", u.agent, fatal=False))

@@ -11,6 +11,7 @@ import pytest
 from mcaputil import cdr, label_of, rewrite, synthetic_run  # noqa: I001  (skips without rclpy)
 
 from fednpg.audit import audit
+from fednpg.config import from_dict
 from fednpg.replay import Report, load_server_config, replay, summary
 from fednpg.runs import load_verifier
 from msgs_adapter.codec import from_cdr
@@ -92,6 +93,59 @@ def test_a_log_from_before_phase_ids_still_replays(tmp_path):
     report = run_replay(tamper(tmp_path / "other", log, other))
     assert any(p.what == "injected" and p.agent == 1 and "answers broadcast ans=0000" in p.detail
                for p in report.problems), summary(report)
+
+
+def test_a_round_a_restarted_server_re_opened_replays_with_the_dead_servers_probe_as_a_note(tmp_path):
+    """Round 3's first phase closes with agents 0 and 1, who answer its probe; the server dies and
+    a second launch re-opens round 3 from round 2's checkpoint with all three agents, so another
+    probe. The log holds both probes: the replay follows the live server's, and the dead one's
+    probe and its answers are notes, not injections by honest agents (review finding)."""
+    from fednpg.simulate import build
+    from fednpg.runs import write_config
+    from fednpg_server_node import checkpoint
+    from fednpg_server_node.server import FedServer, RoundResult
+    from msgs_adapter.mcap_io import BagWriter
+    from mcaputil import vec_topic
+
+    cfg = from_dict({"env": "Swimmer-v4", "agents": 3, "iterations": 4, "steps": 256, "hidden": [8, 8], "seed": 1,
+                     "keep_checkpoints": 0})
+    out = tmp_path / "run"
+    out.mkdir()
+    write_config(out, cfg)
+    pool, server = build(cfg)
+    log: list[tuple[str, object]] = []
+
+    def answer(srv, msg, agents):
+        log.append(("/fednpg/global", msg))
+        for a in agents:
+            reply = a.handle(msg)
+            if reply is not None:
+                log.append((f"/fednpg/agent_{a.id}/update", reply))
+                srv.offer(reply)
+
+    def full_round(srv):
+        msg = srv.open_round()
+        while not isinstance(msg, RoundResult):
+            answer(srv, msg, pool.agents)
+            msg = srv.close_phase()
+    full_round(server), full_round(server)
+    ck = checkpoint.save(tmp_path / "round_2.npz", server.state)
+    g = server.open_round()
+    answer(server, g, pool.agents[:2])
+    answer(server, server.close_phase(), pool.agents[:2])  # the probe along y of agents 0 and 1
+    pool.agents[2].handle(g)
+    server = FedServer(cfg.server, [0, 1, 2], checkpoint.load(ck)[0])
+    full_round(server), full_round(server)
+    log.append(("/fednpg/global", server.closing()))
+    w = BagWriter(out / "traffic")
+    for t, (topic, env) in enumerate(log, start=1):
+        w.write(vec_topic(topic), cdr(env), t, t)
+    w.close()
+    report = replay(out / "traffic", *load_server_config(out, out / "config.yaml"))
+    assert report.passed and report.max_error == 0.0, summary(report)
+    notes = [p.detail for p in report.problems if p.round == 3]
+    assert sum("superseded: another launch of the server re-opened the round" in n for n in notes) == 1
+    assert sum("curv answers the superseded broadcast" in n for n in notes) == 2, notes
 
 
 def test_replay_re_decides_the_line_search(tmp_path):
