@@ -231,7 +231,7 @@ def agent_node(heard: int, server_timeout_s: float = 100.0):
     n.ignored, n.ignored_at, n.throttled, n.done, n.failure = 0, -1e9, RateLimitedLog(n.log.append), False, None
     n.register, n.registration, n.registered_at = Pub(), String(data="{}"), time.monotonic()
     n.server_timeout_s = server_timeout_s
-    n.heard_at, n.server_wait_s, n.server_at = time.monotonic() - 50.0, 0.0, 0
+    n.heard_at, n.server_wait_s, n.server_at, n.acted_at = time.monotonic() - 50.0, 0.0, 0, 0
     return n
 
 
@@ -278,6 +278,22 @@ def test_a_replay_of_the_open_phase_keeps_no_dead_server_agent_waiting():
     n.verifier = None
     n._on_global(broadcast(5, "probe", at="1700000000000000002"))      # the server re-sends: alive
     assert n.heard_at > taken
+
+
+def test_a_dead_servers_probe_replayed_after_the_live_ones_is_not_acted_on():
+    """A server restarted mid-round probes along another y; a replay of the dead server's probe
+    (validly signed, naming this agent's registration) would make the agent measure along it and
+    refuse the live server's trial. One server's broadcasts arrive in order: an older clock than
+    the newest acted on is a replay (review finding)."""
+    n = agent_node(heard=5)
+    seen = []
+    handle = n.agent.handle
+    n.agent.handle = lambda env: seen.append(env.extra["at"]) or handle(env)
+    n._on_global(broadcast(5, "probe", at="1700000000000000009"))  # the live server's
+    n._on_global(broadcast(5, "probe", at="1700000000000000001"))  # the dead one's, replayed
+    n._on_global(broadcast(5, "trial", at="1700000000000000010"))
+    assert seen == ["1700000000000000009", "1700000000000000010"] and n.ignored == 1
+    assert any("replayed: kind=probe round=5 is older" in line for line in n.log)
 
 
 def test_every_broadcast_carries_a_later_server_clock():

@@ -109,6 +109,7 @@ class AgentNode(Node):
         self.registered_at = self.heard_at = time.monotonic()
         self.server_wait_s = 0.0  # the wait the server's last broadcast or waiting status announced
         self.server_at = 0        # the latest server clock (at=) a broadcast or waiting status carried
+        self.acted_at = 0         # that of the newest broadcast this agent acted on
         self.named = False        # a broadcast or waiting status naming this registration came
         self.done, self.failure = False, None
         if self.server_timeout_s:
@@ -241,6 +242,12 @@ class AgentNode(Node):
                                                f"replay from before this agent started)")
                 self._register_again()
                 return
+            at = stamp(env.extra)
+            if at is not None and at < self.acted_at:  # one server's broadcasts come in order: a replay
+                # (a dead server's probe after the live one's would make this agent measure along it)
+                self._ignore("replayed", f"replayed: kind={env.kind} round={env.round} is older (at={at}) than the "
+                                         f"broadcast this agent last acted on")
+                return
             if env.round >= self.agent.heard:  # a replay of an older round (refused below) is no sign of life
                 self._alive(env.extra)
             if env.extra.get("done") == "1" and env.round > self.agent.heard:  # an old done is a replay
@@ -250,6 +257,7 @@ class AgentNode(Node):
             if not self.restored:
                 self._restore(env.round)
             reply = self.agent.handle(env)
+            self.acted_at = max(self.acted_at, at or 0)
         except EnvelopeError as err:
             self._ignore("ignored", str(err))
             return
