@@ -16,7 +16,8 @@ the server need not decide which of two validly signed registrations of an agent
 newer (a replayed old one, or the restart of a robot whose clock went back), and no agent's
 clock is trusted. A flood of replayed old registrations can push an agent's current nonce out
 of the ``HELD``; the agent then registers again (``node.py``), so it can be delayed, never
-steered.
+steered (though replays repeated after each of its re-registrations delay it until it stops at
+its ``server_timeout_s``: not yet closed).
 Nor can the server tell a replayed registration heard during a round from a restart's: it
 re-sends the open phase's broadcast once for each (the agents answer from their cache), which
 costs downlink: one re-send per phase for each distinct registration heard.
