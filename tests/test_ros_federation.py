@@ -274,8 +274,9 @@ class Quitter(Node):
         time.sleep(30)
         super().destroy_node()
 
+before = signal.getsignal(signal.SIGINT)  # SIG_IGN in a background job
 code = run_node(Quitter, "quitter")
-print(code, signal.getsignal(signal.SIGINT) is signal.default_int_handler, flush=True)
+print(code, signal.getsignal(signal.SIGINT) is before, flush=True)
 sys.exit(code)
 """
 
