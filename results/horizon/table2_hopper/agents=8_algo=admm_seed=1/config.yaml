@@ -60,3 +60,5 @@ launches:
   workers: 1
 - round: 490
   workers: 1
+- round: 550
+  workers: 1
