@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from fednpg_server_node.checkpoint import atomic_savez, set_aside
+from fednpg_server_node.checkpoint import atomic_savez, rounds, set_aside
 
 META = "info"  # the JSON member (checkpoint.atomic_savez)
 LEGACY_META = "__json__"  # its name before 644cd9a, so states written then still load
@@ -84,9 +84,4 @@ class StateRing:
 
     def before(self, rnd: int) -> list[tuple[int, Path]]:
         """The saved states of rounds before ``rnd``, newest first (an older one if a newer is bad)."""
-        found = []
-        for p in self.dir.glob("round_*.npz"):
-            tag = p.stem.split("_")[-1]
-            if tag.isdigit() and int(tag) < rnd:
-                found.append((int(tag), p))
-        return sorted(found, reverse=True)
+        return [(k, p) for k, p in reversed(rounds(self.dir)) if k < rnd]

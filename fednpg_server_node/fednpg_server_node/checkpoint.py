@@ -86,15 +86,24 @@ def latest(directory: str | Path) -> Path | None:
     return found[-1] if found else None
 
 
+def rounds(directory: str | Path) -> list[tuple[int, Path]]:
+    """The ``round_K.npz`` files of a directory with their round K, oldest first."""
+    found = []
+    for path in Path(directory).glob("round_*.npz"):
+        tag = path.stem.split("_")[-1]
+        if tag.isdigit():
+            found.append((int(tag), path))
+    return sorted(found)
+
+
 def set_aside(directory: str | Path, after: int) -> list[Path]:
     """Move the ``round_K.npz`` of rounds after ``after`` into ``directory/abandoned/``. A
     restart from an older state starts another branch: kept in place, the abandoned branch's
     higher rounds had each new file pruned as soon as it was written, and a crash then resumed
     the abandoned branch. Moved, not deleted: they may be the state someone wanted after all."""
     moved = []
-    for path in sorted(Path(directory).glob("round_*.npz")):
-        tag = path.stem.split("_")[-1]
-        if tag.isdigit() and int(tag) > after:
+    for rnd, path in rounds(directory):
+        if rnd > after:
             dest = path.parent / ABANDONED / path.name
             dest.parent.mkdir(exist_ok=True)
             os.replace(path, dest)
