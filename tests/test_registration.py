@@ -34,12 +34,44 @@ def test_a_restart_is_named_at_once_and_a_replayed_older_registration_takes_noth
     assert r.offer(reg(1, NONCES[0])) == "new" and r.offer(reg(1, NONCES[0])) == "same"
     assert r.offer(reg(1, NONCES[1])) == "renewed"  # the restart
     assert r.offer(reg(1, NONCES[0])) == "same"     # the old one replayed: both stay named
-    assert r.ack() == f"1:{NONCES[0]},1:{NONCES[1]}" and r.names(1, r.ack())
+    assert r.ack() == f"1:{NONCES[0]},1:{NONCES[1]}" and r.unnamed(1, r.ack()) == []
     for n in NONCES[2:2 + HELD]:                     # a flood of old ones pushes the current one out ...
         r.offer(reg(1, n))
     assert f"1:{NONCES[1]}" not in r.ack() and len(r.ack().split(",")) == HELD
     assert r.offer(reg(1, NONCES[1])) == "renewed"  # ... until it registers again (the agent node does)
     assert f"1:{NONCES[1]}" in r.ack()
+
+
+def seen(agent: int, nonce: str, at: int):
+    """A registration of a process that had heard the server's clock ``at``."""
+    return parse(json.dumps(info(agent, nonce, seen=str(at))))[0]
+
+
+def test_replays_of_registrations_that_heard_the_server_earlier_push_none_out():
+    """Three replayed old registrations after each of the agent's once kept it unnamed until
+    its server_timeout_s (red-team finding): ranked by the server clock each process had heard,
+    replays of earlier processes' (or of ones that heard nothing) never outrank the current."""
+    r = Registry()
+    r.offer(seen(1, NONCES[0], 10))
+    r.offer(seen(1, NONCES[1], 20))
+    assert r.offer(seen(1, NONCES[2], 30)) == "renewed" and r.by_agent[1].nonce == NONCES[2]
+    for _ in range(3):                               # every cycle of the attack: replays, then the agent again
+        outcomes = {r.offer(reg(1, n)) for n in NONCES[3:7]} | {r.offer(seen(1, n, 5)) for n in NONCES[7:]}
+        assert outcomes == {"outranked"} and r.offer(seen(1, NONCES[2], 30)) == "same"
+    assert r.unnamed(1, f"1:{NONCES[2]}") == [NONCES[0], NONCES[1]] and r.by_agent[1].nonce == NONCES[2]
+    assert r.offer(reg(1, NONCES[0])) == "same"      # its own older registration: nothing changes
+    assert r.offer(seen(1, NONCES[0], 40)) == "renewed"  # that process heard a later clock: first now
+
+
+def test_a_restart_that_has_heard_nothing_is_held_below_and_first_once_it_has():
+    r = Registry()
+    r.offer(seen(1, NONCES[0], 10))
+    assert r.offer(reg(1, NONCES[1])) == "held" and r.by_agent[1].nonce == NONCES[0]  # named all the same
+    assert r.ack() == f"1:{NONCES[1]},1:{NONCES[0]}"
+    assert r.offer(seen(1, NONCES[1], 11)) == "renewed" and r.by_agent[1].nonce == NONCES[1]
+    r.offer(seen(1, NONCES[2], 12))
+    r.offer(seen(1, NONCES[3], 13))
+    assert r.offer(reg(1, NONCES[4])) == "outranked" and NONCES[4] not in r.ack()
 
 
 def test_a_broadcast_answers_only_the_registrations_it_names():
@@ -58,6 +90,8 @@ def test_a_broadcast_answers_only_the_registrations_it_names():
     (json.dumps(info(nonce="0:1,2")), "not 16 hex digits"), (json.dumps(info(nonce="a" * 17)), "not 16 hex"),
     (json.dumps(info(rho=[1])), "must be a string or a real number"), (json.dumps(info(rho="nan")), "not finite"),
     (json.dumps(info(pad="x" * 5000)), "more than 4,096: not read"), ("[" * 2000, "nested past the JSON parser"),
+    (json.dumps(info(seen=5)), "seen 5 is not a server clock"), (json.dumps(info(seen="1" * 21)), "not a server"),
+    (json.dumps(info(seen="-1")), "not a server clock"),
 ])
 def test_a_malformed_registration_is_one_line(bad, why):
     with pytest.raises(ValueError, match=why) as err:
@@ -93,6 +127,7 @@ def server_node(signer=None):
     n.create_subscription = lambda *a, **k: None
     n.server = FedServer.fresh(ServerConfig(step="paper", obs_norm=False), [0, 1], np.zeros(4), log=n.log.append)
     n.registry, n.update_topics, n.resent_for, n.matched, n.published_ack = Reg(), set(), set(), 0, ""
+    n.outranked, n.told_clock = set(), set()
     n.stamped_at, n.waiting_at, n.waiting_ack = 0, -1e9, ""
     n.absent = set()
     n.told_unknown = -1e9
@@ -106,12 +141,12 @@ def server_node(signer=None):
     return n
 
 
-def register(n, agent: int, nonce: str, listening: bool = True) -> None:
+def register(n, agent: int, nonce: str, listening: bool = True, **more) -> None:
     from std_msgs.msg import String
     if listening:
         n.graph[f"/fednpg_agent_{agent}"] = 1
         n.pub.count = sum(n.graph.values())
-    n._on_register(String(data=json.dumps(info(agent, nonce))))
+    n._on_register(String(data=json.dumps(info(agent, nonce, **more))))
 
 
 def named(n, agent: int, nonce: str) -> list[bool]:
@@ -229,7 +264,8 @@ def agent_node(heard: int, server_timeout_s: float = 100.0):
     n.get_logger = lambda: logger
     n.verifier, n.nonce, n.agent, n.restored, n.ring = None, NONCES[0], FakeAgent(heard), True, None
     n.ignored, n.ignored_at, n.throttled, n.done, n.failure = 0, -1e9, RateLimitedLog(n.log.append), False, None
-    n.register, n.registration, n.registered_at = Pub(), String(data="{}"), time.monotonic()
+    n.register, n.registration, n.registered_at = Pub(), String(data=json.dumps(info(0))), time.monotonic()
+    n.reg_info, n.echoed, n.signer = info(0), 0, None
     n.server_timeout_s = server_timeout_s
     n.heard_at, n.server_wait_s, n.server_at, n.acted_at = time.monotonic() - 50.0, 0.0, 0, 0
     return n
@@ -487,3 +523,58 @@ def test_a_status_is_read_only_within_its_size_cap_and_the_parsers_depth():
     assert parse_status(json.dumps({**info, "pad": "x" * pad}))["waiting"]["reg"] == f"0:{NONCES[0]}"
     assert parse_status(json.dumps({**info, "pad": "x" * (pad + 1)})) is None
     assert parse_status("[" * 100_000 + "]" * 100_000) is None and parse_status("[1]") is None
+
+
+def test_a_restart_outranked_by_its_earlier_processes_is_answered_within_the_phase():
+    """A robot restarted mid-round after three earlier processes that heard the server (or
+    replays of them): its first registration, echoing no clock, is left unnamed; the server
+    re-sends the phase, which tells it the clock; it registers again at once, echoing it, is
+    ranked first and the phase is re-sent naming it. Nothing waits for the next phase."""
+    server = server_node()
+    for i, n in enumerate(NONCES[1:4]):
+        register(server, 0, n, seen=str(10 + i))
+    register(server, 1, NONCES[9])
+    server._broadcast(server.server.open_round())
+    agent = agent_node(heard=0)                      # the restart: agent 0, nonce NONCES[0]
+    server._on_register(agent.registration)
+    assert server.server.state.rejected["stale"] == 1 and any("stale: registration of agent 0" in x
+                                                              for x in server.log)
+    server._resend_to_newcomers()
+    agent._on_global(server.pub.sent[-1])            # not named, but this server's clock
+    assert len(agent.register.sent) == 1 and json.loads(agent.register.sent[0].data)["seen"] == str(agent.echoed)
+    server._on_register(agent.register.sent[0])
+    for _ in range(3):
+        server._resend_to_newcomers()
+    assert named(server, 0, NONCES[0]) == [False, False, True]
+    assert named(server, 0, NONCES[3]) == [True, True, True]
+
+
+def test_replays_after_each_re_registration_keep_no_agent_unnamed():
+    """The red-team finding, end to end on the two nodes without DDS: a keyless node replays
+    three of agent 0's old signed registrations after each of the agent's registrations, as
+    fast as it likes; every broadcast after the agent heard the server's clock names it."""
+    server = server_node()
+    agent = agent_node(heard=0)
+    old = [json.dumps(info(0, n)) for n in NONCES[1:4]]
+
+    def replay_old():
+        from std_msgs.msg import String
+        for text in old:
+            server._on_register(String(data=text))
+
+    register(server, 1, NONCES[9])
+    server.graph["/fednpg_agent_0"] = 1
+    server._on_register(agent.registration)
+    replay_old()                                     # pushes the first registration (echoing nothing) out
+    server._broadcast(server.server.open_round())
+    for _ in range(4):                               # the agent hears, registers again, the replays follow
+        agent.registered_at -= 60.0
+        agent._on_global(server.pub.sent[-1])
+        for msg in agent.register.sent:
+            server._on_register(msg)
+        agent.register.sent.clear()
+        replay_old()
+        server._resend_to_newcomers()
+    heard = named(server, 0, NONCES[0])
+    assert heard[0] is False and len(heard) >= 2 and all(heard[1:]) and agent.named
+    assert server.registry.by_agent[0].nonce == NONCES[0] and f"0:{NONCES[0]}" in server.registry.ack()

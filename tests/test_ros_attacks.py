@@ -18,6 +18,8 @@ registrations, in some runs: an attacker that is too slow attacks less, which te
 """
 from __future__ import annotations
 
+import json
+import secrets
 import time
 
 from rosutil import (Probe, assert_same_run, fresh_domain, metrics_rows, our_processes, wait_for,  # noqa: I001
@@ -35,8 +37,11 @@ from fednpg.runs import run_id  # noqa: E402
 from fednpg.simulate import simulate  # noqa: E402
 from fednpg_server_node import checkpoint  # noqa: E402
 from fednpg_server_node.node import WAITING_EVERY_S  # noqa: E402
+from msgs_adapter import qos  # noqa: E402
 from msgs_adapter.names import RECORDER  # noqa: E402
-from msgs_adapter.signing import Signer  # noqa: E402
+from msgs_adapter.registration import HELD, SEEN  # noqa: E402
+from msgs_adapter.signing import RUN, SIG, Signer  # noqa: E402
+from std_msgs.msg import String  # noqa: E402
 
 CFG = {"env": "Swimmer-v4", "agents": 2, "iterations": 4, "steps": 300, "hidden": [16, 16], "seed": 5,
        "keep_checkpoints": 0}
@@ -131,3 +136,51 @@ def test_waiting_statuses_replayed_or_forged_keep_no_agent_waiting_for_a_gone_se
     assert "no broadcast or waiting status naming agent 0's registration" in log()
     assert all(f"ignored waiting status: {c}: " in log() for c in ("unsigned", "forged")), log()
     assert rogue.sent["waiting status: later, a robot's key"] >= 5, rogue.sent
+
+
+def test_old_registrations_replayed_after_each_of_an_agents_keep_it_out_of_no_round(tmp_path):
+    """The red-team finding over registrations: a node without a key holds HELD of agent 0's
+    validly signed registrations from earlier launches of the run (other nonces, the same
+    fields) and replays them after each registration the agent sends. Ranked by arrival they
+    pushed the agent's out every time, and it stopped at its server_timeout_s; ranked by the
+    server clock each process had heard, every round has both agents and the run ends."""
+    cfg = from_dict({**CFG, "iterations": 3})
+    out, domain = tmp_path / "ros", fresh_domain()
+    prepare(cfg, out)
+    server_p, agents_p = node_params(cfg, out, LaunchOptions(round_timeout_s=60))
+    fed = Federation(out, ros_env(domain))
+    probe = Probe(domain, "rogue")
+    earlier = Signer.load(node_keys(out, "agent_0"), "agent_0", run_id(out))  # what signed the earlier launches'
+    publisher = probe.node.create_publisher(String, qos.REGISTER_TOPIC, qos.registration())
+    old: list[dict] = []
+    heard: list[str] = []  # the agent's own registrations, each followed by the replays
+
+    def on_register(msg: String) -> None:
+        info = json.loads(msg.data)
+        if info.get("agent") != 0 or any(info["nonce"] == o["nonce"] for o in old):
+            return
+        if not old:
+            fields = {k: v for k, v in info.items() if k not in (SIG, RUN, SEEN)}
+            old.extend(earlier.sign_fields({**fields, "nonce": secrets.token_hex(8)}) for _ in range(HELD))
+        heard.append(info.get(SEEN, ""))
+        for o in old:
+            publisher.publish(String(data=json.dumps(o)))
+    probe.node.create_subscription(String, qos.REGISTER_TOPIC, on_register, qos.registration())
+    try:
+        fed.start_nodes(server_p, agents_p, namespaces=True)
+
+        def finished() -> bool:
+            probe.executor.spin_once(timeout_sec=0.05)
+            return not fed.alive()
+        wait_for(finished, 120, "the federation to finish", step=0)
+    finally:
+        fed.stop()
+        fed.clean_shm()
+        probe.close()
+    logs = {name: (out / "logs" / f"{name}.log").read_text() for name in fed.procs}
+    assert {name: p.returncode for name, p in fed.procs.items()} == dict.fromkeys(fed.procs, 0), logs
+    assert [r["participants"] for r in metrics_rows(out)] == [str(cfg.agents)] * cfg.iterations
+    # pushed out at first (it had heard no server clock), it registered again, echoing one
+    assert len(heard) >= 2 and heard[0] == "" and heard[-1], heard
+    assert "Traceback" not in logs["server"], logs["server"]
+    assert not our_processes(out)

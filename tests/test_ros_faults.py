@@ -304,7 +304,10 @@ def test_a_first_launchs_done_and_registrations_replayed_steer_no_agent_of_the_e
     for i in range(2):
         assert text[f"agent_{i}"].count("shutting down") == 2  # the first launch's, and the extended run's real done
         assert "server finished after round 3" in text[f"agent_{i}"]
-    assert "registered again (/fednpg/agent_" in text["server"], text["server"]  # the replayed registrations
+    # the replayed registrations, heard: ranked above the agent's first (by arrival, neither had heard a
+    # server clock) or below the one it sent after the replayed globals gave it one (``registration``)
+    assert any(f"{what} (/fednpg/agent_" in text["server"] for what in ("registered again", "an earlier registration again")), \
+        text["server"]
     assert "Traceback" not in "".join(text.values())
 
 

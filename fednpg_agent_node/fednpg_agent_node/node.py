@@ -34,9 +34,9 @@ from msgs_adapter.envelope import EnvelopeError  # noqa: E402
 from msgs_adapter.checks import ParamDoc  # noqa: E402
 from msgs_adapter.node_main import SHARED_PARAMS, guarded, keys, run_node, subscriber_nodes  # noqa: E402
 from msgs_adapter.params import declare, peek, refuse_changes  # noqa: E402
-from msgs_adapter.registration import announced_wait, answers, stamp  # noqa: E402
+from msgs_adapter.registration import SEEN, announced_wait, answers, stamp  # noqa: E402
 from msgs_adapter.signing import SERVER, principal  # noqa: E402
-from msgs_adapter.status import WAITING, parse_status, refusal, waiting_labels  # noqa: E402
+from msgs_adapter.status import WAITING, parse_status, refusal, server_clock, waiting_labels  # noqa: E402
 from msgs_adapter.telemetry import OK, WARN, Telemetry  # noqa: E402
 from msgs_adapter.throttle import RateLimitedLog  # noqa: E402
 
@@ -48,6 +48,7 @@ from .state_io import load as load_state  # noqa: E402
 WARN_S = 10.0  # how long a refused broadcast keeps the agent's health at WARN
 MATCH_TIMEOUT_S = 10.0  # the longest the first reply waits for its subscribers to match
 REREGISTER_S = 2.0  # an agent the server's broadcasts do not name registers again at most this often
+# (at once if it has heard a later server clock since: the registration then ranks higher)
 NODE_PARAMS = {
     "agent_id": (0, ParamDoc("this robot's agent id; its key is agent_<id>.key")),
     "seed": (0, ParamDoc("the federation's seed (this agent's streams derive from it and agent_id)")),
@@ -101,10 +102,11 @@ class AgentNode(Node):
         # a refusal, and every broadcast it acts on, must answer this registration, not an older one
         self.nonce = secrets.token_hex(8)
         self.create_subscription(String, qos.STATUS_TOPIC, self._on_status, qos.registration())
-        info = {"agent": agent_id, "d": self.agent.d, "update_topic": self.pub.topic_name,
-                "metrics_topic": self.metrics.topic_name, "node": self.get_fully_qualified_name(),
-                "nonce": self.nonce, "algo": self.agent.cfg.algo, "rho": self.agent.cfg.rho}
-        self.registration = String(data=self._signed(info))
+        self.reg_info = {"agent": agent_id, "d": self.agent.d, "update_topic": self.pub.topic_name,
+                         "metrics_topic": self.metrics.topic_name, "node": self.get_fully_qualified_name(),
+                         "nonce": self.nonce, "algo": self.agent.cfg.algo, "rho": self.agent.cfg.rho}
+        self.echoed = 0  # the newest server clock heard from a message not naming it: its registration echoes it
+        self.registration = String(data=self._signed(self.reg_info))
         self.register.publish(self.registration)
         self.registered_at = self.heard_at = time.monotonic()
         self.server_wait_s = 0.0  # the wait the server's last broadcast or waiting status announced
@@ -175,12 +177,18 @@ class AgentNode(Node):
         self.ignored, self.ignored_at = self.ignored + 1, time.monotonic()
         self.throttled.say(category, f"ignored broadcast: {reason}")
 
-    def _register_again(self) -> None:
-        """The same registration once more, at most every REREGISTER_S: a server that lost it
-        (its HELD pushed out by replayed old ones, or a restart that missed it) hears it again."""
-        if time.monotonic() - self.registered_at >= REREGISTER_S:
-            self.register.publish(self.registration)
-            self.registered_at = time.monotonic()
+    def _register_again(self, at: int | None) -> None:
+        """Register once more, after a message of the server's (clock ``at``) that does not
+        name this process: a server that lost the registration (a restart that missed it)
+        hears it again, at most every REREGISTER_S; one that ranked HELD others above it
+        (``registration``) hears it at once, echoing the later clock, which outranks them."""
+        if at is not None and at > self.echoed:
+            self.echoed = at
+            self.registration = String(data=self._signed({**self.reg_info, SEEN: str(self.echoed)}))
+        elif time.monotonic() - self.registered_at < REREGISTER_S:
+            return
+        self.register.publish(self.registration)
+        self.registered_at = time.monotonic()
 
     def _check_server(self) -> None:
         """A robot started after its run finished, or whose server died for good, stops with
@@ -222,8 +230,8 @@ class AgentNode(Node):
             self.throttled.say("waiting " + ignored.split(":")[0], f"ignored waiting status: {ignored}")
         elif labels is not None:
             self._alive(labels)  # the server waits for its quorum to open round 1
-        elif WAITING in info:  # a waiting server not naming it lost its registration (pushed out of HELD)
-            self._register_again()
+        elif WAITING in info:  # a waiting server not naming it: it lost the registration, or ranked others above it
+            self._register_again(server_clock(info, self.verifier))
 
     def close(self) -> None:
         self.pub.wait_for_all_acked(rclpy.duration.Duration(seconds=10))
@@ -240,7 +248,7 @@ class AgentNode(Node):
                 self._ignore("unacknowledged", f"unacknowledged: kind={env.kind} round={env.round} does not name "
                                                f"this agent's registration (the server has not heard it yet, or a "
                                                f"replay from before this agent started)")
-                self._register_again()
+                self._register_again(stamp(env.extra))
                 return
             at = stamp(env.extra)
             if at is not None and at < self.acted_at:  # one server's broadcasts come in order: a replay

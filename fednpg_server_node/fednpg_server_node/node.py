@@ -100,7 +100,7 @@ class ServerNode(Node):
         self.pub = self.create_publisher(Float64MultiArray, p["global_topic"], qos.large_vectors())
         self.status = self.create_publisher(String, qos.STATUS_TOPIC, qos.registration())
         self.create_subscription(String, qos.REGISTER_TOPIC, self._on_register, qos.registration())
-        self.registry = registration.Registry()  # the newest registration of each agent
+        self.registry = registration.Registry()  # the registrations of each agent that heard it latest
         self.update_topics: set[str] = set()     # subscribed to
         self.deadline = 0.0
         self.t_start = time.monotonic()
@@ -115,6 +115,8 @@ class ServerNode(Node):
             self.get_logger().info(f"live view on {self.live.url} (Foxglove: open connection, Foxglove WebSocket)")
         self.matched = 0          # readers matched with the global topic, as last seen
         self.resent_for: set[tuple[int, str]] = set()  # (agent, nonce) the open phase's broadcast was re-sent for
+        self.outranked: set[tuple[int, str]] = set()   # (agent, nonce) of registrations left unnamed this phase
+        self.told_clock: set[tuple[int, str]] = set()  # those of them the phase was re-sent for (its clock)
         self.published_ack = ""   # the registrations the last broadcast named
         self.stamped_at = 0       # the clock (ns) the last broadcast or status carried: each later than the one before
         self.waiting_at, self.waiting_ack = -1e9, ""  # when the last waiting status went out, and what it named
@@ -160,6 +162,14 @@ class ServerNode(Node):
         fresh = self.registry.offer(reg)
         if fresh == "same":
             return
+        if fresh == "outranked":  # its process heard this server earlier than HELD others (or not yet)
+            self.server.reject("stale", f"stale: registration of agent {reg.agent} (nonce {reg.nonce}) not named: "
+                                        f"{registration.HELD} of its others heard this server later (a replay "
+                                        f"of an earlier process's; a restart registers again once it hears one)")
+            # a broadcast or waiting status tells it this server's clock: a restart then registers again, ranked first
+            self.outranked.add((reg.agent, reg.nonce))
+            self.waiting_ack = ""
+            return
         if reg.update_topic not in self.update_topics:
             self.update_topics.add(reg.update_topic)
             self.create_subscription(Float64MultiArray, reg.update_topic,
@@ -168,9 +178,13 @@ class ServerNode(Node):
         if fresh == "new":
             self.get_logger().info(f"agent {reg.agent} registered ({reg.update_topic}); "
                                    f"{len(self.registry.by_agent)}/{len(self.server.agent_ids)}")
-        else:  # its broadcasts name the new one from now on (a replayed old one names a dead process)
+        elif fresh == "renewed":  # its broadcasts name the new one from now on
             self.throttled.say(f"renewed {reg.agent}", f"agent {reg.agent} registered again ({reg.update_topic}): "
-                                                       f"a restart, or a replay of an earlier registration")
+                                                       f"a restart")
+        else:  # named too, below the top: a dead process's, which acts on nothing
+            self.throttled.say(f"held {reg.agent}", f"agent {reg.agent}: an earlier registration again "
+                                                    f"({reg.update_topic}): a replay, or a restart that has not "
+                                                    f"heard this server yet")
 
     @guarded
     def _on_update(self, raw: bytes, topic: str = "") -> None:
@@ -301,7 +315,7 @@ class ServerNode(Node):
 
     def _broadcast(self, env) -> None:
         self._publish(env)
-        self.resent_for, self.absent = set(), set()
+        self.resent_for, self.absent, self.outranked, self.told_clock = set(), set(), set(), set()
         self.deadline = time.monotonic() + self.timeout
 
     def _publish(self, env) -> None:
@@ -332,8 +346,8 @@ class ServerNode(Node):
 
     def _resend_to_newcomers(self) -> None:
         """A missing agent's node is back on the global topic since the phase's broadcast (a
-        partition healed), or its newest registration is not among those the broadcast names
-        (a restart): send it again, naming the registrations now held, once per agent
+        partition healed), or a registration of it held is not among those the broadcast names
+        (a restart, ranked first or not yet: ``registration``): send it again, naming the registrations now held, once per agent
         registration and phase, same deadline. The broadcast is VOLATILE, so the agent would
         otherwise wait for the next round; the others answer from their cache, and the server
         takes an identical copy once. Another reader (a recorder, anyone) triggers nothing.
@@ -343,13 +357,15 @@ class ServerNode(Node):
         missing = self.server.missing() if self.server.round_open else []
         listening = self._listening_among(missing) if missing else set()  # no graph query when all answered
         self.absent |= set(missing) - listening  # not a reader at some tick of this phase
-        back = {(a, self.registry.by_agent[a].nonce) for a in listening
-                if a in self.absent or count > self.matched or not self.registry.names(a, self.published_ack)}
+        back = {(a, self.registry.by_agent[a].nonce) for a in listening if a in self.absent or count > self.matched}
+        back |= {(a, n) for a in listening for n in self.registry.unnamed(a, self.published_ack)}
         back -= self.resent_for
-        if back:
-            self.get_logger().info(f"round {self.server.current_round}: agent(s) {sorted(a for a, _ in back)} "
+        clock = {(a, n) for a, n in self.outranked if a in listening} - self.told_clock
+        if back or clock:
+            self.get_logger().info(f"round {self.server.current_round}: agent(s) {sorted({a for a, _ in back | clock})} "
                                    f"listening again or registered again, re-sending the {self.server.broadcast.kind}")
             self.resent_for |= back
+            self.told_clock |= clock
             self.absent -= {a for a, _ in back}
             self._publish(self.server.resend())
         self.matched = count

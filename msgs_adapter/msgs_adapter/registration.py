@@ -1,9 +1,9 @@
 """Registrations, and every server broadcast bound to the registrations it answers.
 
 An agent registers with a fresh random nonce. The server names, in each of its broadcasts
-(``reg=0:<nonce>,1:<nonce>``, inside the signature), the nonces of the ``HELD`` newest
-registrations it has heard of each agent. An agent acts only on a broadcast that names its
-own nonce: one issued after the server heard this agent process.
+(``reg=0:<nonce>,1:<nonce>``, inside the signature), the nonces of the ``HELD`` registrations
+of each agent it ranks highest (below). An agent acts only on a broadcast that names its own
+nonce: one issued after the server heard this agent process.
 
 Round numbers alone cannot do this. A federation resumed from its checkpoint (``fednpg run
 --resume --iterations more``) repeats round numbers of its first launch, under the same run
@@ -13,11 +13,21 @@ signed before an agent process started cannot name that process's nonce.
 
 Naming a dead process's nonce too gives nothing away: only that process would act on it. So
 the server need not decide which of two validly signed registrations of an agent is the
-newer (a replayed old one, or the restart of a robot whose clock went back), and no agent's
-clock is trusted. A flood of replayed old registrations can push an agent's current nonce out
-of the ``HELD``; the agent then registers again (``node.py``), so it can be delayed, never
-steered (though replays repeated after each of its re-registrations delay it until it stops at
-its ``server_timeout_s``: not yet closed).
+newer from any agent's clock (a robot's clock may go back). It ranks them by the newest server
+clock (``at=``, below) the registering process had heard, which the agent echoes, signed, in
+its registration (``seen``): a process that heard a later broadcast started later, or lived
+longer, than one that did not. A replay of an earlier process's registration echoes an older
+clock, so it cannot push out of the ``HELD`` the registration of a process that has heard this
+server. A process that has heard nothing yet echoes none and ranks by arrival among the
+others that heard nothing; if ``HELD`` higher ones push it out (replays, or three earlier
+processes of the agent that heard the server), it registers again once a broadcast or
+waiting status not naming it tells it the server's clock (``node.py``): delayed by one
+phase at most, never stopped, whatever is replayed after each of its registrations (the
+red-team pass's finding: with arrival order alone, three old registrations replayed after
+each of the agent's kept it unnamed until its ``server_timeout_s``). A server restarted with
+its clock set back ranks its earlier launch's registrations above its own: its agents stop
+at their ``server_timeout_s``, as they do for its broadcasts.
+
 Nor can the server tell a replayed registration heard during a round from a restart's: it
 re-sends the open phase's broadcast once for each (the agents answer from their cache), which
 costs downlink: one re-send per phase for each distinct registration heard.
@@ -46,7 +56,8 @@ from typing import NamedTuple
 ACK = "reg"  # label key of a broadcast: agent:nonce of every registration it answers
 WAIT = "wait"  # label key of a broadcast: seconds to its phase's deadline (round_timeout_s, changeable live)
 SENT = "at"  # label key of a broadcast: the server's clock when it signed it, in ns
-HELD = 3     # nonces named per agent: its newest registrations heard
+SEEN = "seen"  # key of a registration: the newest server clock (at=) its process had heard, in ns
+HELD = 3     # nonces named per agent: its registrations that heard the server latest
 STAMP = re.compile(r"[0-9]{1,20}")  # at=: a uint64 of ns
 NONCE = re.compile(r"[0-9a-f]{16}")  # secrets.token_hex(8), as the agent node makes it
 MAX_CHARS = 4096  # a registration longer than this is not read (an honest one is a few hundred)
@@ -60,6 +71,7 @@ class Registration(NamedTuple):
     nonce: str
     algo: str | None
     rho: float | None
+    seen: int = 0  # SEEN: 0 if it had heard none (or an agent older than SEEN)
 
 
 def parse(text: str) -> tuple[Registration, dict]:
@@ -85,33 +97,53 @@ def parse(text: str) -> tuple[Registration, dict]:
         raise ValueError(f"nonce {str(nonce)[:20]!r} is not 16 hex digits")
     if rho is not None and not math.isfinite(rho):
         raise ValueError("rho is not finite")
+    seen = info.get(SEEN, "0")
+    if not isinstance(seen, str) or not STAMP.fullmatch(seen):
+        raise ValueError(f"{SEEN} {repr(seen)[:24]} is not a server clock (a string of 1-20 digits)")
     return Registration(agent, d, topic, str(info.get("node", "")), nonce,
-                        str(info["algo"]) if "algo" in info else None, rho), info
+                        str(info["algo"]) if "algo" in info else None, rho, int(seen)), info
 
 
 class Registry:
-    """The newest registrations heard of each agent, and the ``reg=`` value that names them."""
+    """The ``HELD`` registrations of each agent that heard the server latest, and the ``reg=``
+    value that names them."""
 
     def __init__(self) -> None:
-        self.by_agent: dict[int, Registration] = {}  # the last one heard with a new nonce
-        self.nonces: dict[int, list[str]] = {}       # the HELD newest, oldest first
+        self.by_agent: dict[int, Registration] = {}  # the top-ranked: its process heard the server latest
+        self.nonces: dict[int, list[str]] = {}       # the HELD top-ranked, lowest first
+        self._held: dict[tuple[int, str], tuple[tuple[int, int], Registration]] = {}  # (rank, registration)
+        self._arrivals = 0
 
     def offer(self, reg: Registration) -> str:
-        """``new`` (the first of this agent), ``renewed`` (another nonce: a restart, or a replay
-        of an earlier start) or ``same`` (a nonce it names already)."""
-        held = self.nonces.setdefault(reg.agent, [])
-        if reg.nonce in held:
+        """``new`` (the first of this agent), ``renewed`` (the agent's top-ranked registration is
+        another now: a restart, or a process that heard the server later), ``held`` (named, but
+        below the top: a replay of an earlier process's), ``same`` (nothing changed) or
+        ``outranked`` (not named: ``HELD`` others heard the server later)."""
+        self._arrivals += 1
+        key, first = (reg.agent, reg.nonce), reg.agent not in self.by_agent
+        old = self._held.get(key)
+        if old is not None and reg.seen <= old[1].seen:
             return "same"
-        held.append(reg.nonce)
-        del held[:-HELD]
-        first = reg.agent not in self.by_agent
-        self.by_agent[reg.agent] = reg
-        return "new" if first else "renewed"
+        self._held[key] = ((reg.seen, self._arrivals), reg)
+        ranked = sorted((self._held[(reg.agent, n)][0], n) for n in {*self.nonces.get(reg.agent, []), reg.nonce})
+        for _, n in ranked[:-HELD]:
+            del self._held[(reg.agent, n)]
+        self.nonces[reg.agent] = [n for _, n in ranked[-HELD:]]
+        if key not in self._held:
+            return "outranked"
+        before, top = self.by_agent.get(reg.agent), self._held[(reg.agent, self.nonces[reg.agent][-1])][1]
+        self.by_agent[reg.agent] = top
+        if first:
+            return "new"
+        if top.nonce != before.nonce:
+            return "renewed"
+        return "same" if old is not None else "held"
 
-    def names(self, agent: int, ack: str) -> bool:
-        """``ack`` (a broadcast's ``reg=``) names this agent's newest registration."""
-        reg = self.by_agent.get(agent)
-        return reg is not None and _pair(agent, reg.nonce) in ack.split(",")
+    def unnamed(self, agent: int, ack: str) -> list[str]:
+        """The nonces of this agent's registrations held that ``ack`` (a broadcast's ``reg=``)
+        does not name."""
+        named = set(ack.split(","))
+        return [n for n in self.nonces.get(agent, []) if _pair(agent, n) not in named]
 
     def names_any(self, ack: str) -> bool:
         """``ack`` names at least one of the registrations held."""

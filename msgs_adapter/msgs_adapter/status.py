@@ -19,7 +19,7 @@ from __future__ import annotations
 import json
 from typing import Any
 
-from .registration import answers
+from .registration import answers, stamp
 from .signing import SERVER, Signer, Verifier
 
 REFUSED = "refused"
@@ -62,6 +62,17 @@ def waiting_labels(info: dict, agent: int, nonce: str, verifier: Verifier | None
     labels = info.get(WAITING)
     mine = isinstance(labels, dict) and answers(labels, agent, nonce)
     return _verified(info, labels if mine else None, verifier, "waiting status")
+
+
+def server_clock(info: dict, verifier: Verifier | None) -> int | None:
+    """The server's clock (at=) a waiting status carries, naming this agent or not, if the
+    status is the server's: what an agent the status does not name echoes when it registers
+    again (``registration``). Verified only if it carries one."""
+    labels = info.get(WAITING)
+    at = stamp(labels) if isinstance(labels, dict) else None
+    if at is None or (verifier is not None and verifier.check_fields(info, SERVER, "waiting status")):
+        return None
+    return at
 
 
 def _verified(info: dict, found: Any, verifier: Verifier | None, what: str) -> tuple[Any, str | None]:
