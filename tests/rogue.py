@@ -26,7 +26,7 @@ from std_msgs.msg import Float64MultiArray, String
 from msgs_adapter import qos
 from msgs_adapter.codec import from_msg, to_msg
 from msgs_adapter.envelope import Envelope, EnvelopeError, checksum, make
-from msgs_adapter.registration import SENT, WAIT
+from msgs_adapter.registration import PROTOCOL, SENT, WAIT
 from msgs_adapter.signing import RUN, SIG, Signer, Verifier
 from msgs_adapter.status import MAX_STATUS_CHARS, WAITING, parse_status
 
@@ -155,7 +155,8 @@ class Rogue:
     def bogus_registrations(self) -> None:
         """Registrations waiting on the transient-local topic for the server: a hijack of agent
         0's slot for the rogue's topic, unsigned and under its own key, and junk."""
-        hijack = {"agent": 0, "d": self.d, "update_topic": ROGUE_TOPIC, "nonce": "0123456789abcdef"}
+        hijack = {"agent": 0, "d": self.d, "update_topic": ROGUE_TOPIC, "nonce": "0123456789abcdef",
+                  "protocol": PROTOCOL}
         self._register("registration: hijack, unsigned", hijack)
         self._register("registration: hijack, own key", self.key.sign_fields(hijack))
         self._register("registration: unknown agent", {**hijack, "agent": 7})

@@ -17,6 +17,7 @@ from fednpg.runs import load_verifier
 from msgs_adapter.codec import from_cdr
 from msgs_adapter.envelope import make
 from msgs_adapter.mcap_io import read_log
+from msgs_adapter.registration import PROTOCOL
 
 D = 8
 
@@ -477,7 +478,8 @@ def test_a_first_launchs_done_replayed_into_an_extended_runs_log_is_a_note(tmp_p
     def edit(msgs):
         regs = [("/fednpg/register", "std_msgs/msg/String", msgs[0][2] - 10, msgs[0][3] - 10, serialize_message(
             String(data=json.dumps(Signer.load(keys, f"agent_{a}", "run1").sign_fields(
-                {"agent": a, "d": D, "update_topic": f"/robot_{a}/fednpg/agent_{a}/update", "nonce": n})))))
+                {"agent": a, "d": D, "update_topic": f"/robot_{a}/fednpg/agent_{a}/update", "nonce": n,
+                 "protocol": PROTOCOL})))))
                 for a, n in now.items()]
         msgs = [(*m[:-1], named(m[-1], ack)) if "agent" not in label_of(m[-1]) else m for m in msgs]
         i = next(i for i, m in enumerate(msgs) if label_of(m[-1]).get("kind") == "global"

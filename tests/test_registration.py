@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from msgs_adapter.envelope import make
-from msgs_adapter.registration import ACK, HELD, Registry, answers, parse
+from msgs_adapter.registration import ACK, HELD, PROTOCOL, Registry, answers, parse
 
 from answering import take
 
@@ -20,7 +20,7 @@ NONCES = [f"{i:016x}" for i in range(10)]
 
 def info(agent: int = 1, nonce: str = NONCES[0], **more) -> dict:
     return {"agent": agent, "d": 4, "update_topic": f"/fednpg/agent_{agent}/update", "node": f"/fednpg_agent_{agent}",
-            "nonce": nonce, "algo": "admm", "rho": 0.1, **more}
+            "nonce": nonce, "algo": "admm", "rho": 0.1, "protocol": PROTOCOL, **more}
 
 
 def reg(agent: int = 1, nonce: str = NONCES[0]):
@@ -91,7 +91,8 @@ def test_a_broadcast_answers_only_the_registrations_it_names():
     (json.dumps(info(rho=[1])), "must be a string or a real number"), (json.dumps(info(rho="nan")), "not finite"),
     (json.dumps(info(pad="x" * 5000)), "more than 4,096: not read"), ("[" * 2000, "nested past the JSON parser"),
     (json.dumps(info(seen=5)), "seen 5 is not a server clock"), (json.dumps(info(seen="1" * 21)), "not a server"),
-    (json.dumps(info(seen="-1")), "not a server clock"),
+    (json.dumps(info(seen="-1")), "not a server clock"), (json.dumps(info(protocol="2")), "protocol '2' is not an"),
+    (json.dumps(info(protocol=True)), "protocol True is not an integer"),
 ])
 def test_a_malformed_registration_is_one_line(bad, why):
     with pytest.raises(ValueError, match=why) as err:
@@ -218,6 +219,24 @@ def test_a_healed_partition_gets_it_re_sent_whichever_dds_shows_first():
     for _ in range(3):
         n._resend_to_newcomers()
     assert named(n, 1, NONCES[1]) == [True, True] and len(n.pub.sent) == 2
+
+
+def test_an_agent_of_another_protocol_is_refused_at_registration_and_told_why():
+    """An agent older than phase ids had every reply refused as malformed, one by one, in the
+    server's log only (review finding); now its registration is refused and the agent told, in
+    a signed status naming its nonce, on which it exits with the reason."""
+    from msgs_adapter.status import parse_status
+
+    n = server_node()
+    older = {k: v for k, v in info(0, NONCES[0]).items() if k != "protocol"}
+    from std_msgs.msg import String
+    n._on_register(String(data=json.dumps(older)))
+    register(n, 1, NONCES[1], protocol=PROTOCOL + 1)
+    told = [parse_status(m.data)["refused"] for m in n.status.sent]
+    assert [(t["agent"], t["nonce"]) for t in told] == [(0, NONCES[0]), (1, NONCES[1])]
+    assert told[0]["reason"].startswith("wrong protocol: agent 0 speaks no protocol version (older than phase ids)")
+    assert f"agent 1 speaks protocol {PROTOCOL + 1}, this server protocol {PROTOCOL}" in told[1]["reason"]
+    assert n.registry.ack() == "" and n.server.state.rejected["wrong protocol"] == 2
 
 
 def test_a_keyless_flood_of_unknown_ids_is_told_once_a_second():

@@ -27,6 +27,7 @@ from msgs_adapter.codec import from_msg, to_msg  # noqa: E402
 from msgs_adapter.envelope import make  # noqa: E402
 from msgs_adapter.moments import Moments  # noqa: E402
 from msgs_adapter.node_main import subscriber_nodes  # noqa: E402
+from msgs_adapter.registration import PROTOCOL  # noqa: E402
 from msgs_adapter.signing import Signer  # noqa: E402
 from msgs_adapter.status import parse_status  # noqa: E402
 
@@ -136,7 +137,7 @@ def test_rogue_messages_are_rejected_counted_and_left_out(tmp_path):
 
     node.create_subscription(Float64MultiArray, qos.GLOBAL_TOPIC, on_global, qos.large_vectors())
     try:
-        hijack = {"agent": 0, "d": d, "update_topic": ROGUE_TOPIC, "nonce": NONCE}
+        hijack = {"agent": 0, "d": d, "update_topic": ROGUE_TOPIC, "nonce": NONCE, "protocol": PROTOCOL}
         reg.publish(String(data=json.dumps(hijack)))  # unsigned
         reg.publish(String(data=json.dumps(agent1.sign_fields(hijack))))
         reg.publish(String(data=json.dumps(agent1.sign_fields({**hijack, "agent": 1}))))

@@ -34,7 +34,7 @@ from msgs_adapter.envelope import EnvelopeError  # noqa: E402
 from msgs_adapter.checks import ParamDoc  # noqa: E402
 from msgs_adapter.node_main import SHARED_PARAMS, guarded, keys, run_node, subscriber_nodes  # noqa: E402
 from msgs_adapter.params import declare, peek, refuse_changes  # noqa: E402
-from msgs_adapter.registration import SEEN, announced_wait, answers, stamp  # noqa: E402
+from msgs_adapter.registration import PROTOCOL, SEEN, announced_wait, answers, stamp  # noqa: E402
 from msgs_adapter.signing import SERVER, principal  # noqa: E402
 from msgs_adapter.status import WAITING, parse_status, refusal, server_clock, waiting_labels  # noqa: E402
 from msgs_adapter.telemetry import OK, WARN, Telemetry  # noqa: E402
@@ -104,7 +104,8 @@ class AgentNode(Node):
         self.create_subscription(String, qos.STATUS_TOPIC, self._on_status, qos.registration())
         self.reg_info = {"agent": agent_id, "d": self.agent.d, "update_topic": self.pub.topic_name,
                          "metrics_topic": self.metrics.topic_name, "node": self.get_fully_qualified_name(),
-                         "nonce": self.nonce, "algo": self.agent.cfg.algo, "rho": self.agent.cfg.rho}
+                         "nonce": self.nonce, "algo": self.agent.cfg.algo, "rho": self.agent.cfg.rho,
+                         "protocol": PROTOCOL}
         self.echoed = 0  # the newest server clock heard from a message not naming it: its registration echoes it
         self.registration = String(data=self._signed(self.reg_info))
         self.register.publish(self.registration)

@@ -149,7 +149,7 @@ class ServerNode(Node):
         if forged:  # a rogue registering first used to hijack the agent's slot
             self.server.reject(forged.split(":")[0], forged)
             return
-        refused = self.server.refuses(reg.agent, reg.d, reg.algo, reg.rho)
+        refused = self.server.refuses(reg.agent, reg.d, reg.algo, reg.rho) or registration.incompatible(reg)
         if refused:  # signed and bound to its registration's nonce: the agent exits on it (a robot
             # restarted with another params file too, not only at its first registration)
             self.server.reject(refused.split(":")[0], f"registration refused, agent told: {refused}")

@@ -57,6 +57,7 @@ ACK = "reg"  # label key of a broadcast: agent:nonce of every registration it an
 WAIT = "wait"  # label key of a broadcast: seconds to its phase's deadline (round_timeout_s, changeable live)
 SENT = "at"  # label key of a broadcast: the server's clock when it signed it, in ns
 SEEN = "seen"  # key of a registration: the newest server clock (at=) its process had heard, in ns
+PROTOCOL = 2  # key "protocol" of a registration: its wire protocol (2: phase ids ph=/ans=; none before them)
 HELD = 3     # nonces named per agent: its registrations that heard the server latest
 STAMP = re.compile(r"[0-9]{1,20}")  # at=: a uint64 of ns
 NONCE = re.compile(r"[0-9a-f]{16}")  # secrets.token_hex(8), as the agent node makes it
@@ -72,6 +73,7 @@ class Registration(NamedTuple):
     algo: str | None
     rho: float | None
     seen: int = 0  # SEEN: 0 if it had heard none (or an agent older than SEEN)
+    protocol: int | None = None  # None: an agent older than PROTOCOL
 
 
 def parse(text: str) -> tuple[Registration, dict]:
@@ -100,8 +102,21 @@ def parse(text: str) -> tuple[Registration, dict]:
     seen = info.get(SEEN, "0")
     if not isinstance(seen, str) or not STAMP.fullmatch(seen):
         raise ValueError(f"{SEEN} {repr(seen)[:24]} is not a server clock (a string of 1-20 digits)")
+    protocol = info.get("protocol")
+    if protocol is not None and (not isinstance(protocol, int) or isinstance(protocol, bool)):
+        raise ValueError(f"protocol {repr(protocol)[:24]} is not an integer")
     return Registration(agent, d, topic, str(info.get("node", "")), nonce,
-                        str(info["algo"]) if "algo" in info else None, rho, int(seen)), info
+                        str(info["algo"]) if "algo" in info else None, rho, int(seen), protocol), info
+
+
+def incompatible(reg: Registration) -> str | None:
+    """Why this agent's messages would not be understood (its agent is told, and exits), or
+    None: refused at the door in one line, not reply by reply."""
+    if reg.protocol == PROTOCOL:
+        return None
+    spoken = f"protocol {reg.protocol}" if reg.protocol is not None else "no protocol version (older than phase ids)"
+    return (f"wrong protocol: agent {reg.agent} speaks {spoken}, this server protocol {PROTOCOL}: run one fednpg "
+            f"version on the server and its agents")
 
 
 class Registry:
