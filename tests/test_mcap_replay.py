@@ -2,7 +2,6 @@
 and tampered copies. Fast; the recorded ROS federation is in test_mcap_ros.py."""
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -473,7 +472,7 @@ def test_a_first_launchs_done_replayed_into_an_extended_runs_log_is_a_note(tmp_p
 
     def named(data: bytes, reg: str) -> bytes:
         env = from_cdr(data)
-        return cdr(server.sign(dataclasses.replace(env, extra={**env.extra, "reg": reg})))
+        return cdr(server.sign(env.with_labels(reg=reg)))
 
     def edit(msgs):
         regs = [("/fednpg/register", "std_msgs/msg/String", msgs[0][2] - 10, msgs[0][3] - 10, serialize_message(
@@ -485,8 +484,7 @@ def test_a_first_launchs_done_replayed_into_an_extended_runs_log_is_a_note(tmp_p
         i = next(i for i, m in enumerate(msgs) if label_of(m[-1]).get("kind") == "global"
                  and label_of(m[-1])["round"] == "3")
         old = from_cdr(msgs[i][-1])
-        old_done = cdr(server.sign(dataclasses.replace(old, extra={**old.extra, "done": "1",
-                                                                    "reg": "0:" + "e" * 16 + ",1:" + "f" * 16})))
+        old_done = cdr(server.sign(old.with_labels(done="1", reg="0:" + "e" * 16 + ",1:" + "f" * 16)))
         return regs + msgs[:i] + [(*msgs[i][:2], msgs[i][2] - 1, msgs[i][3] - 1, old_done)] + msgs[i:]
 
     bad = tmp_path / "bad"

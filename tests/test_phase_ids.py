@@ -5,7 +5,6 @@ new probe from its cache (the old curvature, then the old direction's KLs) and t
 a recorded reply to the dead server's probe (red-team pass, nineteenth session)."""
 from __future__ import annotations
 
-import dataclasses
 
 import numpy as np
 import pytest
@@ -65,7 +64,7 @@ def test_a_trial_not_along_the_probe_an_agent_measured_is_refused(restarted):
     agents, _, probe_a, probe_b, _ = restarted
     agents[0].handle(probe_b)
     steps = make("trial", "admm", 3, np.array([0.1, 0.05]), agents="0,1,2")
-    along_a = dataclasses.replace(steps, extra={**steps.extra, "ph": phase_id(steps, probe_a.extra["ph"])})
+    along_a = steps.with_labels(ph=phase_id(steps, probe_a.extra["ph"]))
     with pytest.raises(EnvelopeError, match="not along the probe this agent measured"):
         agents[0].handle(along_a)
 

@@ -7,7 +7,6 @@ line-search phases (``probe``, ``trial``) are answered here alike for every NPG 
 """
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -251,4 +250,4 @@ def _answering(reply: Envelope | None, msg: Envelope) -> Envelope | None:
     """``reply`` naming the broadcast it answers (``ans=``, its phase id), if that has one."""
     if reply is None or "ph" not in msg.extra:
         return reply
-    return dataclasses.replace(reply, extra={**reply.extra, "ans": msg.extra["ph"]})
+    return reply.with_labels(ans=msg.extra["ph"])

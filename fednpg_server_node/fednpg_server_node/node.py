@@ -324,7 +324,7 @@ class ServerNode(Node):
         clock (so a replayed copy is no sign of life), under the signature."""
         self.published_ack = self.registry.ack()
         labels = self._life_labels(self.published_ack, max(self.timeout, self.deadline - time.monotonic()))
-        env = dataclasses.replace(env, extra={**env.extra, **labels})
+        env = env.with_labels(**labels)
         self.pub.publish(to_msg(self.signer.sign(env) if self.signer else env))
         self.matched = self.pub.get_subscription_count()
 

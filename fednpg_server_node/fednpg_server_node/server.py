@@ -207,7 +207,7 @@ class FedServer:
     def _send(self, msg: Envelope) -> Envelope:
         """A phase's broadcast, with its phase id (``ph=``), which every reply must echo."""
         before = "" if msg.kind == "global" else self.broadcast.extra.get("ph", "")
-        msg = dataclasses.replace(msg, extra={**msg.extra, "ph": phase_id(msg, before)})
+        msg = msg.with_labels(ph=phase_id(msg, before))
         self.broadcast = msg
         self.downlink += msg.payload_bytes
         return msg

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import hashlib
 import zlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -73,6 +73,10 @@ class Envelope:
     def moments(self) -> Moments | None:
         """The stats block as observation moments (validated by ``build``), if there is one."""
         return Moments.from_vector(self.stats) if self.stats.size else None
+
+    def with_labels(self, **labels: str) -> "Envelope":
+        """This message with ``labels`` added to (or replacing) its extra labels."""
+        return replace(self, extra={**self.extra, **labels})
 
     def label(self) -> str:
         parts = [VERSION, f"kind={self.kind}", f"algo={self.algo}", f"round={self.round}"]

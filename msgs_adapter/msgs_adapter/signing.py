@@ -84,7 +84,7 @@ class Signer:
         extra = {k: v for k, v in env.extra.items() if k != SIG}
         env = dataclasses.replace(env, extra={**extra, RUN: self.run} if self.run else extra)
         sig = _b64(self.key.sign(signed_bytes(env)))
-        return dataclasses.replace(env, extra={**env.extra, SIG: sig})
+        return env.with_labels(**{SIG: sig})
 
     def sign_fields(self, info: dict) -> dict:
         """A JSON message with ``sig=`` over its other fields (and ``run`` with a run id)."""
