@@ -351,14 +351,14 @@ def _it(u: Upd) -> str | None:
 
 
 def _register(registry: Registry, raw: bytes, verifier: Verifier | None) -> None:
-    """Take a recorded registration into ``registry`` as the server would (a malformed,
-    forged or incompatible one the server refused too)."""
+    """Take a recorded registration into ``registry`` as the server would (a malformed or
+    forged one the server refused too; not by protocol, which logs recorded before it lack)."""
     from msgs_adapter.codec import text_from_cdr
     try:
         reg, info = registration.parse(text_from_cdr(raw))
     except ValueError:
         return
-    if registration.incompatible(reg) is None and (verifier is None or verifier.check_registration(info) is None):
+    if verifier is None or verifier.check_registration(info) is None:
         registry.offer(reg)
 
 

@@ -454,10 +454,12 @@ def test_a_reply_the_recorder_logged_rounds_late_is_still_replayed_within_the_wi
         summary(short)
 
 
-def test_a_first_launchs_done_replayed_into_an_extended_runs_log_is_a_note(tmp_path):
+@pytest.mark.parametrize("protocol", [{"protocol": PROTOCOL}, {}], ids=["now", "recorded before protocol"])
+def test_a_first_launchs_done_replayed_into_an_extended_runs_log_is_a_note(tmp_path, protocol):
     """The run's own server key signed a done=1 in an earlier launch of the same run; replayed
     into the extended run's bag it names that launch's registrations (reg=), not those in this
-    log, so replay leaves it out as the agents did. Once failed as 'round 3 was not replayed'."""
+    log, so replay leaves it out as the agents did. Once failed as 'round 3 was not replayed';
+    so did a log whose registrations predate their protocol field (red-team review)."""
     import json
 
     from rclpy.serialization import serialize_message
@@ -478,7 +480,7 @@ def test_a_first_launchs_done_replayed_into_an_extended_runs_log_is_a_note(tmp_p
         regs = [("/fednpg/register", "std_msgs/msg/String", msgs[0][2] - 10, msgs[0][3] - 10, serialize_message(
             String(data=json.dumps(Signer.load(keys, f"agent_{a}", "run1").sign_fields(
                 {"agent": a, "d": D, "update_topic": f"/robot_{a}/fednpg/agent_{a}/update", "nonce": n,
-                 "protocol": PROTOCOL})))))
+                 **protocol})))))
                 for a, n in now.items()]
         msgs = [(*m[:-1], named(m[-1], ack)) if "agent" not in label_of(m[-1]) else m for m in msgs]
         i = next(i for i, m in enumerate(msgs) if label_of(m[-1]).get("kind") == "global"

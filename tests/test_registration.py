@@ -284,7 +284,7 @@ def agent_node(heard: int, server_timeout_s: float = 100.0):
     n.verifier, n.nonce, n.agent, n.restored, n.ring = None, NONCES[0], FakeAgent(heard), True, None
     n.ignored, n.ignored_at, n.throttled, n.done, n.failure = 0, -1e9, RateLimitedLog(n.log.append), False, None
     n.register, n.registration, n.registered_at = Pub(), String(data=json.dumps(info(0))), time.monotonic()
-    n.reg_info, n.echoed, n.signer = info(0), 0, None
+    n.reg_info, n.echoed, n.to_echo, n.signer, n.named = info(0), 0, 0, None, False
     n.server_timeout_s = server_timeout_s
     n.heard_at, n.server_wait_s, n.server_at, n.acted_at = time.monotonic() - 50.0, 0.0, 0, 0
     return n
@@ -481,11 +481,17 @@ def test_a_waiting_status_that_has_lost_an_agents_registration_makes_it_register
     n = agent_node(heard=0)
     n.registered_at -= 60.0
     n._on_status(String(data=json.dumps({"waiting": {"reg": f"0:{NONCES[1]}", "at": "5", "wait": "10"}})))
-    assert len(n.register.sent) == 1
+    n._echo()                                        # its ECHO_S timer: echoing the status's clock
+    assert [json.loads(m.data).get("seen") for m in n.register.sent] == ["5"]
+    n._on_status(String(data=json.dumps({"waiting": {"reg": f"0:{NONCES[1]}", "at": "5", "wait": "10"}})))
+    assert len(n.register.sent) == 1                 # the same clock, within REREGISTER_S: nothing
+    n.registered_at -= 60.0
+    n._on_status(String(data=json.dumps({"waiting": {"reg": f"0:{NONCES[1]}", "at": "5", "wait": "10"}})))
+    assert len(n.register.sent) == 2                 # ... after it: the same registration again
     n._on_status(String(data=json.dumps({"round": 0, "registered": [0]})))  # no waiting server: nothing
     n.registered_at -= 60.0
     n._on_status(String(data=json.dumps({"round": 0, "registered": [0]})))
-    assert len(n.register.sent) == 1
+    assert len(n.register.sent) == 2
 
 
 def test_a_signed_waiting_status_is_verified_end_to_end():
@@ -547,8 +553,9 @@ def test_a_status_is_read_only_within_its_size_cap_and_the_parsers_depth():
 def test_a_restart_outranked_by_its_earlier_processes_is_answered_within_the_phase():
     """A robot restarted mid-round after three earlier processes that heard the server (or
     replays of them): its first registration, echoing no clock, is left unnamed; the server
-    re-sends the phase, which tells it the clock; it registers again at once, echoing it, is
-    ranked first and the phase is re-sent naming it. Nothing waits for the next phase."""
+    re-sends the phase, which tells it the clock; it registers again within ECHO_S, echoing it,
+    is ranked first and the phase is re-sent naming it. Nothing waits for the next phase; the
+    restart, which may be honest, is logged, not counted as a rejection."""
     server = server_node()
     for i, n in enumerate(NONCES[1:4]):
         register(server, 0, n, seen=str(10 + i))
@@ -556,10 +563,10 @@ def test_a_restart_outranked_by_its_earlier_processes_is_answered_within_the_pha
     server._broadcast(server.server.open_round())
     agent = agent_node(heard=0)                      # the restart: agent 0, nonce NONCES[0]
     server._on_register(agent.registration)
-    assert server.server.state.rejected["stale"] == 1 and any("stale: registration of agent 0" in x
-                                                              for x in server.log)
+    assert not server.server.state.rejected and any("registration of agent 0 (nonce" in x for x in server.log)
     server._resend_to_newcomers()
     agent._on_global(server.pub.sent[-1])            # not named, but this server's clock
+    agent._echo()                                    # its ECHO_S timer
     assert len(agent.register.sent) == 1 and json.loads(agent.register.sent[0].data)["seen"] == str(agent.echoed)
     server._on_register(agent.register.sent[0])
     for _ in range(3):
@@ -589,6 +596,7 @@ def test_replays_after_each_re_registration_keep_no_agent_unnamed():
     for _ in range(4):                               # the agent hears, registers again, the replays follow
         agent.registered_at -= 60.0
         agent._on_global(server.pub.sent[-1])
+        agent._echo()
         for msg in agent.register.sent:
             server._on_register(msg)
         agent.register.sent.clear()
@@ -597,3 +605,43 @@ def test_replays_after_each_re_registration_keep_no_agent_unnamed():
     heard = named(server, 0, NONCES[0])
     assert heard[0] is False and len(heard) >= 2 and all(heard[1:]) and agent.named
     assert server.registry.by_agent[0].nonce == NONCES[0] and f"0:{NONCES[0]}" in server.registry.ack()
+
+
+def test_a_burst_of_old_clocks_makes_one_registration_echoing_the_newest():
+    """A late joiner reads up to 100 old waiting statuses (the status topic is transient
+    local), none naming it: it registers again once per ECHO_S, echoing the newest clock, not
+    once per status (red-team review); and a status whose clock could not raise the echo is
+    not verified."""
+    from std_msgs.msg import String
+    n = agent_node(heard=0)
+    checked = []
+    n.verifier = types.SimpleNamespace(check_fields=lambda info, who, what: checked.append(what))
+    for at in range(1700000000000000001, 1700000000000000101):
+        n._on_status(String(data=json.dumps({"waiting": {"reg": f"0:{NONCES[1]}", "at": str(at), "wait": "10"}})))
+    n._echo()
+    n._echo()
+    assert [json.loads(m.data)["seen"] for m in n.register.sent] == ["1700000000000000100"]
+    n._on_status(String(data=json.dumps({"waiting": {"reg": f"0:{NONCES[1]}", "at": "5", "wait": "10"}})))
+    assert len(checked) == 100
+
+
+def test_a_process_named_from_the_start_echoes_the_first_clock_that_named_it():
+    """Named by its first registration, which echoes no clock, a process ranked below any
+    earlier launch's registrations that had heard one: three replayed after its last reply
+    would push it out, and the run's done=1 would not name it (red-team review). Once named,
+    it registers again, once, echoing that broadcast's clock."""
+    server = server_node()
+    agent = agent_node(heard=0)
+    register(server, 1, NONCES[9])
+    server.graph["/fednpg_agent_0"] = 1
+    server._on_register(agent.registration)
+    server._broadcast(server.server.open_round())
+    agent._on_global(server.pub.sent[-1])            # names it
+    agent._echo()
+    for msg in agent.register.sent:
+        server._on_register(msg)
+    for i, n in enumerate(NONCES[1:4]):             # an earlier launch's, which had heard its clock
+        register(server, 0, n, seen=str(1000 + i))
+    agent._on_global(server.pub.sent[-1])
+    agent._echo()
+    assert len(agent.register.sent) == 1 and f"0:{NONCES[0]}" in server.registry.ack()

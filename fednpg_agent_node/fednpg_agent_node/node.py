@@ -48,7 +48,7 @@ from .state_io import load as load_state  # noqa: E402
 WARN_S = 10.0  # how long a refused broadcast keeps the agent's health at WARN
 MATCH_TIMEOUT_S = 10.0  # the longest the first reply waits for its subscribers to match
 REREGISTER_S = 2.0  # an agent the server's broadcasts do not name registers again at most this often
-# (at once if it has heard a later server clock since: the registration then ranks higher)
+ECHO_S = 0.2  # ... but echoing a later server clock than its registration does within this (it then ranks higher)
 NODE_PARAMS = {
     "agent_id": (0, ParamDoc("this robot's agent id; its key is agent_<id>.key")),
     "seed": (0, ParamDoc("the federation's seed (this agent's streams derive from it and agent_id)")),
@@ -106,7 +106,7 @@ class AgentNode(Node):
                          "metrics_topic": self.metrics.topic_name, "node": self.get_fully_qualified_name(),
                          "nonce": self.nonce, "algo": self.agent.cfg.algo, "rho": self.agent.cfg.rho,
                          "protocol": PROTOCOL}
-        self.echoed = 0  # the newest server clock heard from a message not naming it: its registration echoes it
+        self.echoed = self.to_echo = 0  # the server clock the registration echoes, and the one it is to echo
         self.registration = String(data=self._signed(self.reg_info))
         self.register.publish(self.registration)
         self.registered_at = self.heard_at = time.monotonic()
@@ -117,6 +117,7 @@ class AgentNode(Node):
         self.done, self.failure = False, None
         if self.server_timeout_s:
             self.create_timer(1.0, self._check_server)
+        self.create_timer(ECHO_S, self._echo)
         self.answered: tuple[int, str] | None = None  # (round, kind) of the last reply
         self.ignored, self.ignored_at = 0, -1e9       # broadcasts refused (forged, malformed, old), and when
         self.telemetry = Telemetry(self, self._health, hardware_id=f"agent_{agent_id}")
@@ -182,14 +183,20 @@ class AgentNode(Node):
         """Register once more, after a message of the server's (clock ``at``) that does not
         name this process: a server that lost the registration (a restart that missed it)
         hears it again, at most every REREGISTER_S; one that ranked HELD others above it
-        (``registration``) hears it at once, echoing the later clock, which outranks them."""
-        if at is not None and at > self.echoed:
-            self.echoed = at
+        (``registration``) hears it within ECHO_S, echoing the later clock, which outranks them."""
+        if at is not None and at > self.to_echo:
+            self.to_echo = at  # sent by _echo, once for a burst (a late joiner reads up to 100 old statuses)
+        elif time.monotonic() - self.registered_at >= REREGISTER_S:
+            self.register.publish(self.registration)
+            self.registered_at = time.monotonic()
+
+    def _echo(self) -> None:
+        """Register again echoing the newest server clock heard, if later than the one echoed."""
+        if self.to_echo > self.echoed:
+            self.echoed = self.to_echo
             self.registration = String(data=self._signed({**self.reg_info, SEEN: str(self.echoed)}))
-        elif time.monotonic() - self.registered_at < REREGISTER_S:
-            return
-        self.register.publish(self.registration)
-        self.registered_at = time.monotonic()
+            self.register.publish(self.registration)
+            self.registered_at = time.monotonic()
 
     def _check_server(self) -> None:
         """A robot started after its run finished, or whose server died for good, stops with
@@ -211,6 +218,8 @@ class AgentNode(Node):
         at = stamp(labels)
         fresh = at > self.server_at if at is not None else self.verifier is None
         if fresh:
+            if not self.named and at is not None:  # named from its first registration, which echoes no
+                self.to_echo = max(self.to_echo, at)  # clock: once, so no earlier launch's registrations outrank it
             self.heard_at, self.server_wait_s, self.named = time.monotonic(), announced_wait(labels), True
             if at is not None:
                 self.server_at = at
@@ -232,7 +241,7 @@ class AgentNode(Node):
         elif labels is not None:
             self._alive(labels)  # the server waits for its quorum to open round 1
         elif WAITING in info:  # a waiting server not naming it: it lost the registration, or ranked others above it
-            self._register_again(server_clock(info, self.verifier))
+            self._register_again(server_clock(info, self.verifier, above=self.to_echo))
 
     def close(self) -> None:
         self.pub.wait_for_all_acked(rclpy.duration.Duration(seconds=10))

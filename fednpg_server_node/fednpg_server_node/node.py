@@ -163,9 +163,11 @@ class ServerNode(Node):
         if fresh == "same":
             return
         if fresh == "outranked":  # its process heard this server earlier than HELD others (or not yet)
-            self.server.reject("stale", f"stale: registration of agent {reg.agent} (nonce {reg.nonce}) not named: "
-                                        f"{registration.HELD} of its others heard this server later (a replay "
-                                        f"of an earlier process's; a restart registers again once it hears one)")
+            # logged, not counted: it may be an honest restart, which registers again once it hears the clock
+            self.throttled.say(f"outranked {reg.agent}", f"registration of agent {reg.agent} (nonce {reg.nonce}) "
+                                                         f"not named: {registration.HELD} of its others heard this "
+                                                         f"server later (a replay of an earlier process's, or a "
+                                                         f"restart that has not heard this server yet)")
             # a broadcast or waiting status tells it this server's clock: a restart then registers again, ranked first
             self.outranked.add((reg.agent, reg.nonce))
             self.waiting_ack = ""

@@ -24,7 +24,10 @@ processes of the agent that heard the server), it registers again once a broadca
 waiting status not naming it tells it the server's clock (``node.py``): delayed by one
 phase at most, never stopped, whatever is replayed after each of its registrations (the
 red-team pass's finding: with arrival order alone, three old registrations replayed after
-each of the agent's kept it unnamed until its ``server_timeout_s``). A server restarted with
+each of the agent's kept it unnamed until its ``server_timeout_s``). A process named from
+its first registration registers again once, echoing the clock of the first message that
+named it, so that replays of an earlier launch's registrations cannot push it out later
+(after its last reply, the run's ``done=1`` would not name it). A server restarted with
 its clock set back ranks its earlier launch's registrations above its own: its agents stop
 at their ``server_timeout_s``, as they do for its broadcasts.
 

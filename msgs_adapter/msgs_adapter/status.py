@@ -64,13 +64,13 @@ def waiting_labels(info: dict, agent: int, nonce: str, verifier: Verifier | None
     return _verified(info, labels if mine else None, verifier, "waiting status")
 
 
-def server_clock(info: dict, verifier: Verifier | None) -> int | None:
-    """The server's clock (at=) a waiting status carries, naming this agent or not, if the
-    status is the server's: what an agent the status does not name echoes when it registers
-    again (``registration``). Verified only if it carries one."""
+def server_clock(info: dict, verifier: Verifier | None, above: int = 0) -> int | None:
+    """The server's clock (at=) a waiting status carries, naming this agent or not, if later
+    than ``above`` and the status is the server's: what an agent the status does not name
+    echoes when it registers again (``registration``). Verified only then."""
     labels = info.get(WAITING)
     at = stamp(labels) if isinstance(labels, dict) else None
-    if at is None or (verifier is not None and verifier.check_fields(info, SERVER, "waiting status")):
+    if at is None or at <= above or (verifier is not None and verifier.check_fields(info, SERVER, "waiting status")):
         return None
     return at
 
