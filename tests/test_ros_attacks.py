@@ -51,6 +51,26 @@ REFUSED = {"malformed", "too large", "unsigned", "forged", "stale", "unknown age
 LATE_COPIES = {"duplicate", "wrong phase"}
 
 
+def run_to_the_end(fed: Federation, probe: Probe, server_p: dict, agents_p: list, timeout_s: float) -> dict[str, str]:
+    """Start the fleet in robot namespaces, spin the attacker's probe until every node has
+    stopped (the agents too: each on the server's real done=1), and return the nodes' logs,
+    all of which exited 0."""
+    try:
+        fed.start_nodes(server_p, agents_p, namespaces=True)
+
+        def finished() -> bool:
+            probe.executor.spin_once(timeout_sec=0.05)
+            return not fed.alive()
+        wait_for(finished, timeout_s, "the federation to finish", step=0)
+    finally:
+        fed.stop()
+        fed.clean_shm()
+        probe.close()
+    logs = {name: (fed.out / "logs" / f"{name}.log").read_text() for name in fed.procs}
+    assert {name: p.returncode for name, p in fed.procs.items()} == dict.fromkeys(fed.procs, 0), logs
+    return logs
+
+
 def test_a_flood_of_attacks_leaves_the_run_bit_identical_to_a_clean_one(tmp_path):
     cfg = from_dict(CFG)
     out, domain = tmp_path / "ros", fresh_domain()
@@ -60,20 +80,8 @@ def test_a_flood_of_attacks_leaves_the_run_bit_identical_to_a_clean_one(tmp_path
     fed = Federation(out, ros_env(domain))
     probe = Probe(domain, RECORDER)  # the recorder round 1 waits for (see above)
     rogue = Rogue(probe, out / "keys", d)
-    try:
-        rogue.bogus_registrations()
-        fed.start_nodes(server_p, agents_p, namespaces=True)
-
-        def finished() -> bool:
-            probe.executor.spin_once(timeout_sec=0.05)
-            return not fed.alive()  # the agents too: each stops on the server's real done=1
-        wait_for(finished, 180, "the federation to finish", step=0)
-    finally:
-        fed.stop()
-        fed.clean_shm()
-        probe.close()
-    logs = {name: (out / "logs" / f"{name}.log").read_text() for name in fed.procs}
-    assert {name: p.returncode for name, p in fed.procs.items()} == dict.fromkeys(fed.procs, 0), logs
+    rogue.bogus_registrations()
+    logs = run_to_the_end(fed, probe, server_p, agents_p, 180)
     simulate(cfg, tmp_path / "sim", progress=False)
     assert_same_run(out, tmp_path / "sim", cfg.iterations, ignore=("wall_time_s", "rejected"))
     rows = metrics_rows(out)
@@ -166,19 +174,7 @@ def test_old_registrations_replayed_after_each_of_an_agents_keep_it_out_of_no_ro
         for o in old:
             publisher.publish(String(data=json.dumps(o)))
     probe.node.create_subscription(String, qos.REGISTER_TOPIC, on_register, qos.registration())
-    try:
-        fed.start_nodes(server_p, agents_p, namespaces=True)
-
-        def finished() -> bool:
-            probe.executor.spin_once(timeout_sec=0.05)
-            return not fed.alive()
-        wait_for(finished, 120, "the federation to finish", step=0)
-    finally:
-        fed.stop()
-        fed.clean_shm()
-        probe.close()
-    logs = {name: (out / "logs" / f"{name}.log").read_text() for name in fed.procs}
-    assert {name: p.returncode for name, p in fed.procs.items()} == dict.fromkeys(fed.procs, 0), logs
+    logs = run_to_the_end(fed, probe, server_p, agents_p, 120)
     assert [r["participants"] for r in metrics_rows(out)] == [str(cfg.agents)] * cfg.iterations
     # pushed out at first (it had heard no server clock), it registered again, echoing one
     assert len(heard) >= 2 and heard[0] == "" and heard[-1], heard
