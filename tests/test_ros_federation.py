@@ -382,6 +382,7 @@ def test_a_killed_federation_resumes_bit_for_bit(tmp_path):
         proc.kill()
         proc.wait()
         wait_for(lambda: not our_processes(out), 30, "the nodes to die with their launcher")
+        wait_for(lambda: _free(out), 10, "the run's lock to be free")  # as in the test above: teardown
     finally:
         if proc.poll() is None:
             proc.kill()
