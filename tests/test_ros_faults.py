@@ -307,8 +307,8 @@ def test_a_first_launchs_done_and_registrations_replayed_steer_no_agent_of_the_e
         assert "server finished after round 3" in text[f"agent_{i}"]
     # the replayed registrations, heard: ranked above the agent's first (by arrival, neither had heard a
     # server clock) or below the one it sent after the replayed globals gave it one (``registration``)
-    assert any(f"{what} (/fednpg/agent_" in text["server"] for what in ("registered again", "an earlier registration again")), \
-        text["server"]
+    heard = ("registered again", "an earlier registration again")
+    assert any(f"{what} (/fednpg/agent_" in text["server"] for what in heard), text["server"]
     assert "Traceback" not in "".join(text.values())
 
 

@@ -349,8 +349,9 @@ class ServerNode(Node):
     def _resend_to_newcomers(self) -> None:
         """A missing agent's node is back on the global topic since the phase's broadcast (a
         partition healed), or a registration of it held is not among those the broadcast names
-        (a restart, ranked first or not yet: ``registration``): send it again, naming the registrations now held, once per agent
-        registration and phase, same deadline. The broadcast is VOLATILE, so the agent would
+        (a restart, ranked first or not yet: ``registration``), or one it left unnamed must
+        hear this server's clock: send it again, naming the registrations now held, once per
+        agent registration and phase, same deadline. The broadcast is VOLATILE, so the agent would
         otherwise wait for the next round; the others answer from their cache, and the server
         takes an identical copy once. Another reader (a recorder, anyone) triggers nothing.
         Decided from state at every tick, as DDS shows a reader's match and its node's name in

@@ -70,9 +70,7 @@ def server_clock(info: dict, verifier: Verifier | None, above: int = 0) -> int |
     echoes when it registers again (``registration``). Verified only then."""
     labels = info.get(WAITING)
     at = stamp(labels) if isinstance(labels, dict) else None
-    if at is None or at <= above or (verifier is not None and verifier.check_fields(info, SERVER, "waiting status")):
-        return None
-    return at
+    return _verified(info, at if at is not None and at > above else None, verifier, "waiting status")[0]
 
 
 def _verified(info: dict, found: Any, verifier: Verifier | None, what: str) -> tuple[Any, str | None]:
